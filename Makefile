@@ -1,0 +1,34 @@
+# Two entry points (see README): `make repro` runs the whole DAG, `make test` runs the checks.
+# Both bootstrap .venv on first use: torch's CPU wheel first, then the pinned lock file.
+VENV ?= .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.satavoid-installed
+PYTHON ?= python3
+
+.PHONY: venv repro test lint smoke bench clean-venv
+
+$(STAMP): pyproject.toml requirements.lock
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -r requirements.lock
+	$(BIN)/pip install -q --no-deps -e .
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+repro: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/dvc repro
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/pytest -q
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/propagation.py
+
+clean-venv:
+	rm -rf $(VENV)

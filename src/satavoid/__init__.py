@@ -1,0 +1,3 @@
+"""satavoid: reproducible pipeline for autonomous satellite collision avoidance."""
+
+__version__ = "0.1.0"

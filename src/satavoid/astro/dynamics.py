@@ -1,0 +1,356 @@
+"""The one physics core: force model (paper Eq. 2 + J2), integrators, thrust and fuel.
+
+Every front-end (scenario generator, batched env, evaluator, optimal planner, benchmarks)
+calls these functions; nothing else implements the equations of motion.
+
+Layout: bodies are rows of `r`, `v` (shape (M, 3), SI). `owner[m]` says which episode body
+m belongs to; episode b has its own elapsed time `t[b]` and Sun/Moon node table
+`tables[b]` (see `ephemeris.py`). Acceleration of a body, ECI (GCRS):
+
+    a = -mu r/|r|^3                                   (Earth point mass)
+        + a_J2(r)                                      (oblateness, switchable)
+        + sum_{Sun, Moon} mu_b [(s - r)/|s - r|^3 - s/|s|^3]   (third body, indirect term)
+        + a_thrust                                     (held over the step)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from satavoid.astro import constants as C
+
+RK4 = 0
+SEMI_IMPLICIT_EULER = 1
+METHODS = {"rk4": RK4, "semi_implicit_euler": SEMI_IMPLICIT_EULER}
+
+
+def force_model(j2: bool = True, sun: bool = True, moon: bool = True) -> np.ndarray:
+    """Force-model coefficients as the float array the kernels take."""
+    return np.array(
+        [
+            C.MU_EARTH_M3PS2,
+            C.J2_EARTH if j2 else 0.0,
+            C.R_EARTH_M,
+            C.MU_SUN_M3PS2 if sun else 0.0,
+            C.MU_MOON_M3PS2 if moon else 0.0,
+        ]
+    )
+
+
+def force_model_from(physics) -> np.ndarray:
+    """Force model from a `PhysicsConfig`."""
+    return force_model(physics.j2, physics.sun, physics.moon)
+
+
+# ----------------------------------------------------------------------------- kernels
+@njit(cache=True)
+def _hermite_row(table, grid_s, t, out):
+    """Cubic Hermite interpolation of one (K, 12) node table at elapsed time t."""
+    K = table.shape[0]
+    k = int(np.floor(t / grid_s))
+    if k < 0:
+        k = 0
+    if k > K - 2:
+        k = K - 2
+    s = (t - k * grid_s) / grid_s
+    s2 = s * s
+    s3 = s2 * s
+    h00 = 2 * s3 - 3 * s2 + 1
+    h10 = (s3 - 2 * s2 + s) * grid_s
+    h01 = -2 * s3 + 3 * s2
+    h11 = (s3 - s2) * grid_s
+    d00 = (6 * s2 - 6 * s) / grid_s
+    d10 = 3 * s2 - 4 * s + 1
+    d01 = (-6 * s2 + 6 * s) / grid_s
+    d11 = 3 * s2 - 2 * s
+    for b in (0, 6):
+        for i in range(3):
+            r0 = table[k, b + i]
+            v0 = table[k, b + 3 + i]
+            r1 = table[k + 1, b + i]
+            v1 = table[k + 1, b + 3 + i]
+            out[b + i] = h00 * r0 + h10 * v0 + h01 * r1 + h11 * v1
+            out[b + 3 + i] = d00 * r0 + d10 * v0 + d01 * r1 + d11 * v1
+
+
+@njit(cache=True)
+def interpolate_tables(tables, grid_s, t, out):
+    """out[b] = Hermite(tables[b]) at t[b]; tables (B, K, 12), t (B,), out (B, 12)."""
+    for b in range(tables.shape[0]):
+        _hermite_row(tables[b], grid_s, t[b], out[b])
+
+
+@njit(cache=True)
+def _accel(x, y, z, fm, sx, sy, sz, mx, my, mz):
+    mu = fm[0]
+    r2 = x * x + y * y + z * z
+    r = np.sqrt(r2)
+    inv_r3 = 1.0 / (r2 * r)
+    ax = -mu * x * inv_r3
+    ay = -mu * y * inv_r3
+    az = -mu * z * inv_r3
+    if fm[1] != 0.0:
+        f = 1.5 * fm[1] * mu * fm[2] * fm[2] / (r2 * r2 * r)
+        zz = 5.0 * z * z / r2
+        ax += f * x * (zz - 1.0)
+        ay += f * y * (zz - 1.0)
+        az += f * z * (zz - 3.0)
+    if fm[3] != 0.0:
+        dx = sx - x
+        dy = sy - y
+        dz = sz - z
+        d2 = dx * dx + dy * dy + dz * dz
+        id3 = 1.0 / (d2 * np.sqrt(d2))
+        s2 = sx * sx + sy * sy + sz * sz
+        is3 = 1.0 / (s2 * np.sqrt(s2))
+        ax += fm[3] * (dx * id3 - sx * is3)
+        ay += fm[3] * (dy * id3 - sy * is3)
+        az += fm[3] * (dz * id3 - sz * is3)
+    if fm[4] != 0.0:
+        dx = mx - x
+        dy = my - y
+        dz = mz - z
+        d2 = dx * dx + dy * dy + dz * dz
+        id3 = 1.0 / (d2 * np.sqrt(d2))
+        s2 = mx * mx + my * my + mz * mz
+        is3 = 1.0 / (s2 * np.sqrt(s2))
+        ax += fm[4] * (dx * id3 - mx * is3)
+        ay += fm[4] * (dy * id3 - my * is3)
+        az += fm[4] * (dz * id3 - mz * is3)
+    return ax, ay, az
+
+
+@njit(cache=True)
+def accel_bodies(r, owner, ephem, fm, out):
+    """Gravitational acceleration of every body; ephem (B, 12) Sun/Moon states per episode."""
+    for m in range(r.shape[0]):
+        e = ephem[owner[m]]
+        ax, ay, az = _accel(r[m, 0], r[m, 1], r[m, 2], fm, e[0], e[1], e[2], e[6], e[7], e[8])
+        out[m, 0] = ax
+        out[m, 1] = ay
+        out[m, 2] = az
+
+
+@njit(cache=True)
+def advance(r, v, owner, t, acc, dt, tables, grid_s, fm, method):
+    """Advance every body by one integration step dt (may be negative), in place.
+
+    r, v: (M, 3); owner: (M,) episode of each body; t: (B,) elapsed time of each episode at
+    the start of the step (not modified); acc: (M, 3) thrust acceleration held over the step;
+    tables: (B, K, 12) Sun/Moon node tables; method: RK4 or SEMI_IMPLICIT_EULER.
+    """
+    B = tables.shape[0]
+    M = r.shape[0]
+    e0 = np.empty((B, 12))
+    interpolate_tables(tables, grid_s, t, e0)
+    if method == SEMI_IMPLICIT_EULER:
+        # paper Eq. (3): v_{n+1} = v_n + a(r_n, t_n) dt ; r_{n+1} = r_n + v_{n+1} dt
+        for m in range(M):
+            e = e0[owner[m]]
+            ax, ay, az = _accel(r[m, 0], r[m, 1], r[m, 2], fm, e[0], e[1], e[2], e[6], e[7], e[8])
+            v[m, 0] += (ax + acc[m, 0]) * dt
+            v[m, 1] += (ay + acc[m, 1]) * dt
+            v[m, 2] += (az + acc[m, 2]) * dt
+            r[m, 0] += v[m, 0] * dt
+            r[m, 1] += v[m, 1] * dt
+            r[m, 2] += v[m, 2] * dt
+        return
+    th = np.empty(B)
+    t1 = np.empty(B)
+    for b in range(B):
+        th[b] = t[b] + 0.5 * dt
+        t1[b] = t[b] + dt
+    eh = np.empty((B, 12))
+    e1 = np.empty((B, 12))
+    interpolate_tables(tables, grid_s, th, eh)
+    interpolate_tables(tables, grid_s, t1, e1)
+    h = 0.5 * dt
+    for m in range(M):
+        o = owner[m]
+        x0, y0, z0 = r[m, 0], r[m, 1], r[m, 2]
+        u0, w0, q0 = v[m, 0], v[m, 1], v[m, 2]
+        tx, ty, tz = acc[m, 0], acc[m, 1], acc[m, 2]
+        e = e0[o]
+        a1x, a1y, a1z = _accel(x0, y0, z0, fm, e[0], e[1], e[2], e[6], e[7], e[8])
+        a1x += tx
+        a1y += ty
+        a1z += tz
+        e = eh[o]
+        x2, y2, z2 = x0 + h * u0, y0 + h * w0, z0 + h * q0
+        u2, w2, q2 = u0 + h * a1x, w0 + h * a1y, q0 + h * a1z
+        a2x, a2y, a2z = _accel(x2, y2, z2, fm, e[0], e[1], e[2], e[6], e[7], e[8])
+        a2x += tx
+        a2y += ty
+        a2z += tz
+        x3, y3, z3 = x0 + h * u2, y0 + h * w2, z0 + h * q2
+        u3, w3, q3 = u0 + h * a2x, w0 + h * a2y, q0 + h * a2z
+        a3x, a3y, a3z = _accel(x3, y3, z3, fm, e[0], e[1], e[2], e[6], e[7], e[8])
+        a3x += tx
+        a3y += ty
+        a3z += tz
+        e = e1[o]
+        x4, y4, z4 = x0 + dt * u3, y0 + dt * w3, z0 + dt * q3
+        u4, w4, q4 = u0 + dt * a3x, w0 + dt * a3y, q0 + dt * a3z
+        a4x, a4y, a4z = _accel(x4, y4, z4, fm, e[0], e[1], e[2], e[6], e[7], e[8])
+        a4x += tx
+        a4y += ty
+        a4z += tz
+        c = dt / 6.0
+        r[m, 0] = x0 + c * (u0 + 2 * u2 + 2 * u3 + u4)
+        r[m, 1] = y0 + c * (w0 + 2 * w2 + 2 * w3 + w4)
+        r[m, 2] = z0 + c * (q0 + 2 * q2 + 2 * q3 + q4)
+        v[m, 0] = u0 + c * (a1x + 2 * a2x + 2 * a3x + a4x)
+        v[m, 1] = w0 + c * (a1y + 2 * a2y + 2 * a3y + a4y)
+        v[m, 2] = q0 + c * (a1z + 2 * a2z + 2 * a3z + a4z)
+
+
+# ----------------------------------------------------------------------------- numpy API
+def interpolate(table: np.ndarray, grid_s: float, t_s) -> np.ndarray:
+    """Sun/Moon states (n, 12) from one (K, 12) node table at elapsed times t_s."""
+    t = np.atleast_1d(np.asarray(t_s, dtype=float))
+    tables = np.broadcast_to(table, (len(t),) + table.shape)
+    out = np.empty((len(t), 12))
+    interpolate_tables(np.ascontiguousarray(tables), float(grid_s), t, out)
+    return out
+
+
+def acceleration(r: np.ndarray, ephem: np.ndarray, fm: np.ndarray) -> np.ndarray:
+    """Gravitational acceleration for positions r (..., 3) with Sun/Moon states ephem (12,)."""
+    r = np.asarray(r, dtype=float)
+    flat = np.ascontiguousarray(r.reshape(-1, 3))
+    out = np.empty_like(flat)
+    accel_bodies(flat, np.zeros(len(flat), np.int64), np.asarray(ephem, float).reshape(1, 12),
+                 fm, out)
+    return out.reshape(r.shape)
+
+
+def propagate(
+    r0: np.ndarray,
+    v0: np.ndarray,
+    dt_s: float,
+    n_steps: int,
+    table: np.ndarray,
+    grid_s: float,
+    fm: np.ndarray,
+    method: str = "rk4",
+    t0_s: float = 0.0,
+    acc: np.ndarray | None = None,
+    keep: bool = False,
+):
+    """Propagate bodies r0, v0 (..., 3) of one episode n_steps of dt_s (negative: backwards).
+
+    Returns final (r, v), or with keep=True the trajectories of shape (n_steps + 1, ..., 3).
+    """
+    shape = np.shape(r0)
+    r = np.array(r0, dtype=float).reshape(-1, 3)
+    v = np.array(v0, dtype=float).reshape(-1, 3)
+    owner = np.zeros(len(r), np.int64)
+    a = np.zeros_like(r) if acc is None else np.ascontiguousarray(
+        np.broadcast_to(np.asarray(acc, float).reshape(-1, 3), r.shape))
+    tables = np.ascontiguousarray(table[None])
+    code = METHODS[method]
+    t = np.array([t0_s], dtype=float)
+    if keep:
+        rs = np.empty((n_steps + 1,) + r.shape)
+        vs = np.empty_like(rs)
+        rs[0], vs[0] = r, v
+    for i in range(n_steps):
+        advance(r, v, owner, t, a, float(dt_s), tables, float(grid_s), fm, code)
+        t[0] += dt_s
+        if keep:
+            rs[i + 1], vs[i + 1] = r, v
+    if keep:
+        return rs.reshape((n_steps + 1,) + shape), vs.reshape((n_steps + 1,) + shape)
+    return r.reshape(shape), v.reshape(shape)
+
+
+# ----------------------------------------------------------------------------- thrust, fuel
+class InvalidActionError(ValueError):
+    """An action with NaN/inf entries or the wrong shape."""
+
+
+def check_actions(action: np.ndarray, batch: int) -> np.ndarray:
+    a = np.asarray(action, dtype=float)
+    if a.shape != (batch, 3):
+        raise InvalidActionError(f"action must have shape ({batch}, 3), got {a.shape}")
+    bad = ~np.isfinite(a)
+    if bad.any():
+        rows = np.unique(np.nonzero(bad)[0])[:5].tolist()
+        raise InvalidActionError(f"action contains NaN or inf (episodes {rows})")
+    return a
+
+
+def thrust_and_fuel(
+    action: np.ndarray,
+    mass_kg: np.ndarray,
+    fuel_kg: np.ndarray,
+    max_thrust_mps2: float,
+    interval_s: float,
+    isp_s: float,
+):
+    """Paper Algorithm 3, batched: a = clip(action, -1, 1) * max_thrust held over interval_s.
+
+    dv = |a| interval, m_used = m (1 - exp(-dv / (Isp g0))). A burn larger than the fuel left
+    allows is scaled down to exactly the remaining fuel. Returns (acc (B, 3), dv (B,),
+    fuel_used (B,)).
+    """
+    a = np.clip(action, -1.0, 1.0) * max_thrust_mps2
+    dv = np.linalg.norm(a, axis=-1) * interval_s
+    ve = isp_s * C.G0_MPS2
+    dry = np.maximum(mass_kg - fuel_kg, 1e-12)
+    dv_avail = ve * np.log(mass_kg / dry)
+    over = dv > dv_avail
+    if over.any():
+        scale = np.where(over, dv_avail / np.maximum(dv, 1e-300), 1.0)
+        a = a * scale[:, None]
+        dv = np.where(over, dv_avail, dv)
+    used = mass_kg * (-np.expm1(-dv / ve))
+    used = np.minimum(used, fuel_kg)
+    return a, dv, used
+
+
+# ----------------------------------------------------------------------------- geometry
+def rtn_basis(r: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rows (R, T, N) of the radial / along-track / cross-track frame, shape (..., 3, 3)."""
+    rh = r / np.linalg.norm(r, axis=-1, keepdims=True)
+    n = np.cross(r, v)
+    nh = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    th = np.cross(nh, rh)
+    return np.stack([rh, th, nh], axis=-2)
+
+
+def segment_min_distance(p0, w0, p1, w1, dt_s: float, newton_iters: int = 4):
+    """Closest approach of a relative motion inside one step, from both ends' states.
+
+    p0, w0 / p1, w1: relative position and velocity (..., 3) at the start / end of a step of
+    length dt_s. The path is the cubic Hermite through both ends. Returns (d_min, s_min) with
+    s_min in [0, 1] the fraction of the step at which it occurs.
+    """
+    p0, w0, p1, w1 = (np.asarray(x, float) for x in (p0, w0, p1, w1))
+    m0 = w0 * dt_s
+    m1 = w1 * dt_s
+    # cubic p(s) = c0 + c1 s + c2 s^2 + c3 s^3
+    c0 = p0
+    c1 = m0
+    c2 = -3 * p0 - 2 * m0 + 3 * p1 - m1
+    c3 = 2 * p0 + m0 - 2 * p1 + m1
+    chord = p1 - p0
+    cc = np.einsum("...i,...i", chord, chord)
+    s = np.clip(-np.einsum("...i,...i", p0, chord) / np.maximum(cc, 1e-300), 0.0, 1.0)
+    for _ in range(newton_iters):
+        s_ = s[..., None]
+        p = c0 + s_ * (c1 + s_ * (c2 + s_ * c3))
+        dp = c1 + s_ * (2 * c2 + 3 * s_ * c3)
+        ddp = 2 * c2 + 6 * s_ * c3
+        g = np.einsum("...i,...i", p, dp)
+        gp = np.einsum("...i,...i", dp, dp) + np.einsum("...i,...i", p, ddp)
+        s = np.clip(s - g / np.where(gp > 0, gp, np.inf), 0.0, 1.0)
+    s_ = s[..., None]
+    p = c0 + s_ * (c1 + s_ * (c2 + s_ * c3))
+    d_mid = np.linalg.norm(p, axis=-1)
+    d0 = np.linalg.norm(p0, axis=-1)
+    d1 = np.linalg.norm(p1, axis=-1)
+    d = np.minimum(np.minimum(d0, d1), d_mid)
+    s_out = np.where(d == d0, 0.0, np.where(d == d1, 1.0, s))
+    return d, s_out

@@ -1,0 +1,418 @@
+"""params.yaml schema: frozen pydantic models, unknown keys forbidden.
+
+`load_params()` is the only way code reads params.yaml. Any unknown, mistyped or
+out-of-range key stops with a `ConfigError` whose message names the dotted key path.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_PARAMS = REPO_ROOT / "params.yaml"
+
+PosFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Prob = Annotated[float, Field(ge=0, le=1)]
+PosInt = Annotated[int, Field(gt=0)]
+NonNegInt = Annotated[int, Field(ge=0)]
+Seed = Annotated[int, Field(ge=0, lt=2**63)]
+
+
+class ConfigError(ValueError):
+    """A params.yaml problem; the message names the offending key."""
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+def _check_range(name: str, lo: float, hi: float) -> None:
+    if lo > hi:
+        raise ValueError(f"{name}: lower bound {lo} exceeds upper bound {hi}")
+
+
+# --------------------------------------------------------------------------- physics
+class PhysicsConfig(_Model):
+    integrator: Literal["rk4", "semi_implicit_euler"] = "rk4"
+    integration_step_s: PosFloat = 10.0
+    control_interval_s: PosFloat = 10.0
+    j2: bool = True
+    sun: bool = True
+    moon: bool = True
+    ephemeris: str = "builtin"
+    ephemeris_grid_s: PosFloat = 1800.0
+    thrust_frame: Literal["eci", "rtn"] = "eci"
+    max_thrust_mps2: PosFloat = 0.15
+    isp_s: PosFloat = 300.0
+
+    @model_validator(mode="after")
+    def _substeps(self) -> PhysicsConfig:
+        n = self.control_interval_s / self.integration_step_s
+        if abs(n - round(n)) > 1e-9 or round(n) < 1:
+            raise ValueError(
+                "control_interval_s must be a whole multiple of integration_step_s "
+                f"(got {self.control_interval_s} / {self.integration_step_s})"
+            )
+        return self
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_interval_s / self.integration_step_s))
+
+
+# --------------------------------------------------------------------------- TLE data
+class TleConfig(_Model):
+    base_url: str = "https://celestrak.org/NORAD/elements/gp.php"
+    groups: tuple[str, ...] = (
+        "geo",
+        "cosmos-2251-debris",
+        "fengyun-1c-debris",
+        "iridium-33-debris",
+        "cosmos-1408-debris",
+    )
+    timeout_s: PosFloat = 20.0
+    retries: NonNegInt = 3
+    backoff_s: NonNegFloat = 2.0
+    min_refetch_interval_s: NonNegFloat = 7200.0
+    user_agent: str = "satavoid/0.1 (research pipeline; collision-avoidance study)"
+    offline: bool = False
+    snapshot_dir: str | None = "../shared/data/celestrak-2024-12-03"
+    snapshot_files: dict[str, str] = Field(
+        default_factory=lambda: {
+            "geo": "active.tle",
+            "cosmos-2251-debris": "cosmos-2251-debris.tle",
+            "fengyun-1c-debris": "fengyun-1c-debris.tle",
+            "iridium-33-debris": "iridium-33-debris.tle",
+            "cosmos-1408-debris": "cosmos-1408-debris.tle",
+        }
+    )
+    synthetic_seed: Seed = 424242
+    synthetic_geo_count: PosInt = 600
+    synthetic_debris_count: PosInt = 200
+    out_dir: str = "data/raw/tle"
+
+
+# --------------------------------------------------------------------------- scenarios
+class SplitConfig(_Model):
+    seed: Seed
+    episodes: PosInt
+
+
+class CollisionConfig(_Model):
+    probability: Prob = 1.0
+    guarantee: bool = False
+    n_threats: tuple[PosInt, PosInt] = (1, 1)
+    ttc_steps: tuple[PosInt, PosInt] = (18, 22)
+    miss_fraction: tuple[NonNegFloat, NonNegFloat] = (0.0, 0.5)
+    max_redraws: PosInt = 50
+
+    @model_validator(mode="after")
+    def _ranges(self) -> CollisionConfig:
+        _check_range("n_threats", *self.n_threats)
+        _check_range("ttc_steps", *self.ttc_steps)
+        _check_range("miss_fraction", *self.miss_fraction)
+        if self.miss_fraction[1] >= 1.0:
+            raise ValueError("miss_fraction must stay below 1 (a fraction of r_eff)")
+        return self
+
+
+class ScenarioConfig(_Model):
+    source: Literal["synthetic", "tle"] = "synthetic"
+    epoch_utc: str = "2024-12-03T00:00:00"
+    epoch_spread_days: NonNegFloat = 365.0
+    slot_longitude_deg: tuple[float, float] = (-180.0, 180.0)
+    agent_mass_kg: PosFloat = 1000.0
+    agent_fuel_kg: PosFloat = 300.0
+    sat_radius_m: PosFloat = 5.0
+    margin_m: NonNegFloat = 5.0
+    debris_radius_m: PosFloat = 50.0
+    max_debris: PosInt = 100
+    n_debris: tuple[PosInt, PosInt] = (10, 40)
+    background_range_m: tuple[PosFloat, PosFloat] = (5_000.0, 200_000.0)
+    relative_speed_mps: tuple[PosFloat, PosFloat] = (10.0, 1500.0)
+    collision: CollisionConfig = CollisionConfig()
+    train: SplitConfig = SplitConfig(seed=1001, episodes=2000)
+    validation: SplitConfig = SplitConfig(seed=2002, episodes=100)
+    eval: SplitConfig = SplitConfig(seed=3003, episodes=1000)
+    out_dir: str = "data/blueprints"
+
+    @model_validator(mode="after")
+    def _ranges(self) -> ScenarioConfig:
+        _check_range("n_debris", *self.n_debris)
+        _check_range("background_range_m", *self.background_range_m)
+        _check_range("relative_speed_mps", *self.relative_speed_mps)
+        _check_range("slot_longitude_deg", *self.slot_longitude_deg)
+        if self.n_debris[1] > self.max_debris:
+            raise ValueError(f"n_debris upper bound {self.n_debris[1]} exceeds max_debris")
+        if self.agent_fuel_kg >= self.agent_mass_kg:
+            raise ValueError("agent_fuel_kg must be below agent_mass_kg (wet mass)")
+        seeds = {self.train.seed, self.validation.seed, self.eval.seed}
+        if len(seeds) != 3:
+            raise ValueError("train, validation and eval split seeds must differ")
+        return self
+
+    @property
+    def r_eff_m(self) -> float:
+        return self.sat_radius_m + self.debris_radius_m + self.margin_m
+
+
+# --------------------------------------------------------------------------- env
+class EnvConfig(_Model):
+    max_steps: PosInt = 1000
+    observation: Literal["relative", "paper"] = "relative"
+    obs_debris: PosInt = 100
+    station_keeping_tolerance_m: PosFloat = 50_000.0
+    position_scale_m: PosFloat = 100_000.0
+    velocity_scale_mps: PosFloat = 1000.0
+
+
+class RewardCoefficients(_Model):
+    collision_penalty: NonNegFloat
+    survival: NonNegFloat
+    distance: NonNegFloat
+    coast_bonus: NonNegFloat
+    dv_linear: NonNegFloat
+    dv_quadratic: NonNegFloat
+    large_burn: NonNegFloat
+    smoothness: NonNegFloat
+    cumulative: NonNegFloat
+    projected_miss: NonNegFloat
+    milestone: NonNegFloat
+
+
+class RewardConfig(_Model):
+    safety_buffer_m: NonNegFloat = 1000.0  # B in d_safe = d_coll + B (not in the paper)
+    soft_dv_budget_mps: NonNegFloat = 20.0  # v_soft (not in the paper)
+    coast_threshold_mps: NonNegFloat = 0.005
+    large_burn_threshold_mps: NonNegFloat = 0.2
+    smooth_threshold_mps: NonNegFloat = 0.25
+    proximity_penalty: NonNegFloat = 0.00015
+    distance_cap_m: PosFloat = 8000.0
+    projected_cap_m: PosFloat = 15000.0
+    closing_weight: NonNegFloat = 0.5
+    near_dv_scale: NonNegFloat = 0.6
+    cumulative_exponent: PosFloat = 1.3
+    milestone_every: PosInt = 100
+    train: RewardCoefficients = RewardCoefficients(
+        collision_penalty=1000.0,
+        survival=0.02,
+        distance=0.0002,
+        coast_bonus=0.05,
+        dv_linear=8.0,
+        dv_quadratic=0.8,
+        large_burn=4.0,
+        smoothness=0.008,
+        cumulative=0.3,
+        projected_miss=0.0002,
+        milestone=0.4,
+    )
+    eval: RewardCoefficients = RewardCoefficients(
+        collision_penalty=50.0,
+        survival=2.0,
+        distance=1.0,
+        coast_bonus=3.0,
+        dv_linear=0.5,
+        dv_quadratic=0.05,
+        large_burn=0.5,
+        smoothness=0.0005,
+        cumulative=0.02,
+        projected_miss=2.0,
+        milestone=10.0,
+    )
+
+
+# --------------------------------------------------------------------------- controllers
+class RuleBasedConfig(_Model):
+    alpha_d: float = 3.0
+    alpha_tau: float = 2.5
+    tau_crit_s: PosFloat = 240.0
+    beta: float = 0.35
+    trigger_distance_factor: PosFloat = 4.0
+
+
+class ImpulsiveConfig(_Model):
+    horizon_s: PosFloat = 600.0
+    clearance_factor: PosFloat = 2.0
+    min_time_s: PosFloat = 10.0
+
+
+class OptimalConfig(_Model):
+    clearance_factor: Annotated[float, Field(ge=1.0)] = 1.5
+    fd_step_mps: PosFloat = 1e-3
+    max_iterations: PosInt = 20
+    replan: bool = False
+
+
+class ControllersConfig(_Model):
+    rule_based: RuleBasedConfig = RuleBasedConfig()
+    impulsive: ImpulsiveConfig = ImpulsiveConfig()
+    optimal: OptimalConfig = OptimalConfig()
+
+
+# --------------------------------------------------------------------------- training
+class CurriculumStage(_Model):
+    name: str
+    steps: PosInt
+    collision_probability: Prob
+    debris_radius_m: PosFloat
+
+
+class PPOConfig(_Model):
+    total_timesteps: PosInt = 1_000_000
+    n_envs: PosInt = 8
+    net_arch: tuple[PosInt, ...] = (256, 256, 128)
+    n_steps: PosInt = 2048
+    batch_size: PosInt = 256
+    n_epochs: PosInt = 10
+    learning_rate: PosFloat = 3e-4
+    ent_coef: NonNegFloat = 0.01
+    vf_coef: NonNegFloat = 0.5
+    max_grad_norm: PosFloat = 0.5
+    gamma: Annotated[float, Field(gt=0, le=1)] = 0.995
+    gae_lambda: Annotated[float, Field(gt=0, le=1)] = 0.95
+    clip_range: PosFloat = 0.2
+    target_kl: PosFloat | None = 0.01
+    seed: Seed = 7
+
+
+class DQNConfig(_Model):
+    total_timesteps: PosInt = 1_000_000
+    n_envs: PosInt = 8
+    net_arch: tuple[PosInt, ...] = (64, 64)
+    a0: Annotated[float, Field(gt=0, le=1)] = 1.0
+    learning_rate: PosFloat = 3e-4
+    buffer_size: PosInt = 200_000
+    learning_starts: NonNegInt = 10_000
+    batch_size: PosInt = 256
+    gamma: Annotated[float, Field(gt=0, le=1)] = 0.995
+    train_freq: PosInt = 4
+    gradient_steps: PosInt = 1
+    target_update_interval: PosInt = 10_000
+    exploration_fraction: Prob = 0.1
+    exploration_final_eps: Prob = 0.05
+    max_grad_norm: PosFloat = 0.5
+    seed: Seed = 11
+
+
+class TrainingConfig(_Model):
+    curriculum: tuple[CurriculumStage, ...] = (
+        CurriculumStage(name="basic", steps=250_000, collision_probability=0.4,
+                        debris_radius_m=25.0),
+        CurriculumStage(name="intermediate", steps=350_000, collision_probability=0.6,
+                        debris_radius_m=50.0),
+        CurriculumStage(name="advanced", steps=400_000, collision_probability=1.0,
+                        debris_radius_m=100.0),
+    )
+    eval_every_steps: PosInt = 20_000
+    validation_episodes: PosInt = 50
+    torch_threads: PosInt = 1
+    use_checkpoint: Literal["best", "final"] = "best"
+    tensorboard: bool = False
+    ppo: PPOConfig = PPOConfig()
+    dqn: DQNConfig = DQNConfig()
+
+
+# --------------------------------------------------------------------------- evaluation
+CONTROLLER_KEYS = ("ppo", "dqn", "rule_based", "impulsive", "no_action", "optimal")
+
+
+class EvaluationConfig(_Model):
+    controllers: tuple[Literal["ppo", "dqn", "rule_based", "impulsive", "no_action",
+                               "optimal"], ...] = CONTROLLER_KEYS
+    episodes: PosInt | None = None  # None: the whole eval split
+    batch_size: PosInt = 250
+    telemetry: bool = True
+    row_group_rows: PosInt = 200_000
+
+
+class TrackingConfig(_Model):
+    tracking_uri: str | None = None  # None: $MLFLOW_TRACKING_URI, else sqlite at repo root
+    experiment_name: str = "satavoid"
+
+
+class ReportConfig(_Model):
+    dpi: Annotated[int, Field(ge=150)] = 150
+    sample_episodes: PosInt = 3
+
+
+class Params(_Model):
+    seed: Seed = 20260101
+    physics: PhysicsConfig = PhysicsConfig()
+    tle: TleConfig = TleConfig()
+    scenario: ScenarioConfig = ScenarioConfig()
+    env: EnvConfig = EnvConfig()
+    reward: RewardConfig = RewardConfig()
+    controllers: ControllersConfig = ControllersConfig()
+    training: TrainingConfig = TrainingConfig()
+    evaluation: EvaluationConfig = EvaluationConfig()
+    tracking: TrackingConfig = TrackingConfig()
+    report: ReportConfig = ReportConfig()
+
+    @model_validator(mode="after")
+    def _cross(self) -> Params:
+        if self.scenario.max_debris > self.env.obs_debris:
+            raise ValueError(
+                f"scenario.max_debris ({self.scenario.max_debris}) exceeds env.obs_debris "
+                f"({self.env.obs_debris}): the observation could not hold every debris"
+            )
+        return self
+
+    def hash(self) -> str:
+        """Stable short hash of the resolved params (for MLflow tags and reports)."""
+        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+    def flat(self) -> dict[str, Any]:
+        """Flattened {dotted.key: value} view, for MLflow params."""
+        out: dict[str, Any] = {}
+
+        def walk(prefix: str, obj: Any) -> None:
+            if isinstance(obj, dict):
+                for k, v in obj.items():
+                    walk(f"{prefix}.{k}" if prefix else str(k), v)
+            else:
+                out[prefix] = obj
+
+        walk("", self.model_dump(mode="json"))
+        return out
+
+
+def _format_error(err: ValidationError, source: str) -> str:
+    lines = [f"invalid parameters in {source}:"]
+    for e in err.errors():
+        key = ".".join(str(p) for p in e["loc"]) or "<root>"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key (not part of the schema; check the spelling)"
+        lines.append(f"  {key}: {msg} (got {e.get('input')!r})"[:400])
+    return "\n".join(lines)
+
+
+def parse_params(data: dict[str, Any] | None, source: str = "<dict>") -> Params:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: top level must be a mapping, got {type(data).__name__}")
+    try:
+        return Params.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(err, source)) from None
+
+
+def load_params(path: str | Path | None = None) -> Params:
+    """Load and validate params.yaml (default: the repo's)."""
+    p = Path(path) if path is not None else Path.cwd() / "params.yaml"
+    if path is None and not p.exists():
+        p = DEFAULT_PARAMS
+    if not p.exists():
+        raise ConfigError(f"params file not found: {p}")
+    with p.open() as fh:
+        data = yaml.safe_load(fh)
+    return parse_params(data, str(p))
