@@ -60,6 +60,7 @@ scenario:
   relative_speed_mps:
   - 10.0
   - 1500.0
+  background_clearance_m: 2000.0
   collision:
     probability: 1.0
     guarantee: false

@@ -137,6 +137,7 @@ class ScenarioConfig(_Model):
     n_debris: tuple[PosInt, PosInt] = (10, 40)
     background_range_m: tuple[PosFloat, PosFloat] = (5_000.0, 200_000.0)
     relative_speed_mps: tuple[PosFloat, PosFloat] = (10.0, 1500.0)
+    background_clearance_m: NonNegFloat = 2000.0  # background objects' predicted miss floor
     collision: CollisionConfig = CollisionConfig()
     train: SplitConfig = SplitConfig(seed=1001, episodes=2000)
     validation: SplitConfig = SplitConfig(seed=2002, episodes=100)

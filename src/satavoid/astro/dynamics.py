@@ -320,37 +320,63 @@ def rtn_basis(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     return np.stack([rh, th, nh], axis=-2)
 
 
+@njit(cache=True)
+def _segment_min_kernel(p0, w0, p1, w1, dt, iters, d_out, s_out):
+    for n in range(p0.shape[0]):
+        c0 = p0[n]
+        c1 = w0[n] * dt
+        c2 = -3.0 * p0[n] - 2.0 * c1 + 3.0 * p1[n] - w1[n] * dt
+        c3 = 2.0 * p0[n] + c1 - 2.0 * p1[n] + w1[n] * dt
+        ch = p1[n] - p0[n]
+        cc = ch[0] * ch[0] + ch[1] * ch[1] + ch[2] * ch[2]
+        s = 0.0
+        if cc > 0.0:
+            s = -(p0[n, 0] * ch[0] + p0[n, 1] * ch[1] + p0[n, 2] * ch[2]) / cc
+        s = min(max(s, 0.0), 1.0)
+        for _ in range(iters):
+            g = 0.0
+            gp = 0.0
+            for i in range(3):
+                p = c0[i] + s * (c1[i] + s * (c2[i] + s * c3[i]))
+                dp = c1[i] + s * (2.0 * c2[i] + 3.0 * s * c3[i])
+                ddp = 2.0 * c2[i] + 6.0 * s * c3[i]
+                g += p * dp
+                gp += dp * dp + p * ddp
+            if gp > 0.0:
+                s = min(max(s - g / gp, 0.0), 1.0)
+        dm = 0.0
+        d0 = 0.0
+        d1 = 0.0
+        for i in range(3):
+            p = c0[i] + s * (c1[i] + s * (c2[i] + s * c3[i]))
+            dm += p * p
+            d0 += p0[n, i] * p0[n, i]
+            d1 += p1[n, i] * p1[n, i]
+        best = dm
+        sb = s
+        if d0 <= best:
+            best = d0
+            sb = 0.0
+        if d1 < best:
+            best = d1
+            sb = 1.0
+        d_out[n] = np.sqrt(best)
+        s_out[n] = sb
+
+
 def segment_min_distance(p0, w0, p1, w1, dt_s: float, newton_iters: int = 4):
     """Closest approach of a relative motion inside one step, from both ends' states.
 
     p0, w0 / p1, w1: relative position and velocity (..., 3) at the start / end of a step of
-    length dt_s. The path is the cubic Hermite through both ends. Returns (d_min, s_min) with
+    length dt_s. The path is the cubic Hermite through both ends, p(s) = h00 p0 + h10 dt w0 +
+    h01 p1 + h11 dt w1; the minimum of |p(s)| starts from the chord's closest point and is
+    refined by Newton steps on p.p' = 0, then compared with both ends. Returns (d_min, s_min),
     s_min in [0, 1] the fraction of the step at which it occurs.
     """
-    p0, w0, p1, w1 = (np.asarray(x, float) for x in (p0, w0, p1, w1))
-    m0 = w0 * dt_s
-    m1 = w1 * dt_s
-    # cubic p(s) = c0 + c1 s + c2 s^2 + c3 s^3
-    c0 = p0
-    c1 = m0
-    c2 = -3 * p0 - 2 * m0 + 3 * p1 - m1
-    c3 = 2 * p0 + m0 - 2 * p1 + m1
-    chord = p1 - p0
-    cc = np.einsum("...i,...i", chord, chord)
-    s = np.clip(-np.einsum("...i,...i", p0, chord) / np.maximum(cc, 1e-300), 0.0, 1.0)
-    for _ in range(newton_iters):
-        s_ = s[..., None]
-        p = c0 + s_ * (c1 + s_ * (c2 + s_ * c3))
-        dp = c1 + s_ * (2 * c2 + 3 * s_ * c3)
-        ddp = 2 * c2 + 6 * s_ * c3
-        g = np.einsum("...i,...i", p, dp)
-        gp = np.einsum("...i,...i", dp, dp) + np.einsum("...i,...i", p, ddp)
-        s = np.clip(s - g / np.where(gp > 0, gp, np.inf), 0.0, 1.0)
-    s_ = s[..., None]
-    p = c0 + s_ * (c1 + s_ * (c2 + s_ * c3))
-    d_mid = np.linalg.norm(p, axis=-1)
-    d0 = np.linalg.norm(p0, axis=-1)
-    d1 = np.linalg.norm(p1, axis=-1)
-    d = np.minimum(np.minimum(d0, d1), d_mid)
-    s_out = np.where(d == d0, 0.0, np.where(d == d1, 1.0, s))
-    return d, s_out
+    arrs = [np.ascontiguousarray(np.asarray(x, float)) for x in (p0, w0, p1, w1)]
+    shape = np.broadcast_shapes(*(a.shape for a in arrs))
+    flat = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, 3) for a in arrs]
+    d = np.empty(len(flat[0]))
+    s = np.empty(len(flat[0]))
+    _segment_min_kernel(flat[0], flat[1], flat[2], flat[3], float(dt_s), int(newton_iters), d, s)
+    return d.reshape(shape[:-1]), s.reshape(shape[:-1])

@@ -1,0 +1,80 @@
+"""Observations built from the batched core's state, both modes scaled to O(1) and clipped.
+
+`paper`: agent ECI position / R_GEO, velocity / v_GEO, fuel fraction, then up to
+  env.obs_debris debris ECI positions / R_GEO (zero padded), as the paper has it.
+`relative` (default): per debris slot, sorted by threat (approaching objects by projected
+  miss distance first, then the rest by distance), the agent-centred RTN relative position
+  and velocity, log projected miss, time to closest approach and a mask bit; plus fuel
+  fraction, offset (position, velocity) from the nominal slot in RTN, and elapsed time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from satavoid.astro import constants as C
+from satavoid.astro.dynamics import rtn_basis
+
+CLIP = 10.0
+V_GEO_MPS = float(np.sqrt(C.MU_EARTH_M3PS2 / C.R_GEO_M))
+SLOT_FEATURES = 9
+GLOBAL_FEATURES = 8
+TCA_SCALE_S = 1000.0
+OFFSET_SCALE_M = 10_000.0
+OFFSET_V_SCALE_MPS = 1.0
+
+
+def obs_dim(params) -> int:
+    n = params.env.obs_debris
+    if params.env.observation == "paper":
+        return 7 + 3 * n
+    return GLOBAL_FEATURES + SLOT_FEATURES * n
+
+
+def threat_order(d, t_star, miss, horizon_s: float) -> np.ndarray:
+    """Slot order per episode: approaching (t* in (0, horizon]) by projected miss, then the
+    rest by distance; masked slots (inf distance) last."""
+    approaching = (t_star > 0) & (t_star <= horizon_s) & np.isfinite(d)
+    key = np.where(approaching, miss, 1e15 + np.where(np.isfinite(d), d, 1e18))
+    return np.argsort(key, axis=1, kind="stable")
+
+
+def observe(core) -> np.ndarray:
+    p = core.params
+    B = core.B
+    n_obs = p.env.obs_debris
+    fuel_frac = core.fuel / np.maximum(core.fuel0, 1e-12)
+    if p.env.observation == "paper":
+        out = np.zeros((B, 7 + 3 * n_obs))
+        out[:, 0:3] = core.agent_r / C.R_GEO_M
+        out[:, 3:6] = core.agent_v / V_GEO_MPS
+        out[:, 6] = fuel_frac
+        deb = np.where(core.mask[..., None], core.debris_r / C.R_GEO_M, 0.0)
+        out[:, 7:7 + 3 * core.N] = deb.reshape(B, -1)
+        return np.clip(out, -CLIP, CLIP).astype(np.float32)
+
+    from satavoid.env.core import threat_geometry
+
+    rel_r, rel_v = core.relative()
+    d, t_star, miss, _ = threat_geometry(rel_r, rel_v, core.mask)
+    horizon = p.env.max_steps * core.ctrl_s
+    order = threat_order(d, t_star, miss, horizon)
+    basis = rtn_basis(core.agent_r, core.agent_v)  # (B, 3, 3)
+    rr = np.einsum("bij,bnj->bni", basis, rel_r) / p.env.position_scale_m
+    rv = np.einsum("bij,bnj->bni", basis, rel_v) / p.env.velocity_scale_mps
+    r_eff = core.r_eff[:, None]
+    lmiss = np.log10(1.0 + np.where(np.isfinite(miss), miss, 1e12) / r_eff) / 3.0
+    tca = np.minimum(t_star, horizon) / TCA_SCALE_S
+    slots = np.concatenate(
+        [rr, rv, lmiss[..., None], tca[..., None], core.mask[..., None].astype(float)], axis=-1
+    )
+    slots = np.where(core.mask[..., None], slots, 0.0)
+    slots = np.take_along_axis(slots, order[..., None], axis=1)
+    out = np.zeros((B, GLOBAL_FEATURES + SLOT_FEATURES * n_obs))
+    out[:, 0] = fuel_frac
+    nb = rtn_basis(core.nominal_r, core.nominal_v)
+    out[:, 1:4] = np.einsum("bij,bj->bi", nb, core.agent_r - core.nominal_r) / OFFSET_SCALE_M
+    out[:, 4:7] = np.einsum("bij,bj->bi", nb, core.agent_v - core.nominal_v) / OFFSET_V_SCALE_MPS
+    out[:, 7] = core.steps / p.env.max_steps
+    out[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES * core.N] = slots.reshape(B, -1)
+    return np.clip(out, -CLIP, CLIP).astype(np.float32)
