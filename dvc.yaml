@@ -1,3 +1,6 @@
+# The study as a DAG: fetch_tle -> build_blueprints -> train_ppo, train_dqn -> evaluate -> report.
+# fetch_tle has no time dependence: once run, DVC keeps its snapshot until its code or params
+# change. Fetch fresh CelesTrak data on purpose with `dvc repro -f fetch_tle`.
 stages:
   fetch_tle:
     cmd: python pipeline/fetch_tle.py
@@ -9,3 +12,121 @@ stages:
       - tle
     outs:
       - data/raw/tle
+
+  build_blueprints:
+    cmd: python pipeline/build_blueprints.py
+    deps:
+      - pipeline/build_blueprints.py
+      - src/satavoid/scenario
+      - src/satavoid/astro
+      - src/satavoid/env/core.py
+      - data/raw/tle
+    params:
+      - seed
+      - physics
+      - scenario
+      - env.max_steps
+      - env.obs_debris
+    outs:
+      - data/blueprints
+
+  train_ppo:
+    cmd: python pipeline/train_ppo.py
+    deps:
+      - pipeline/train_ppo.py
+      - src/satavoid/training
+      - src/satavoid/env
+      - src/satavoid/astro
+      - src/satavoid/scenario
+      - src/satavoid/controllers/learned.py
+      - data/blueprints
+    params:
+      - physics
+      - scenario
+      - env
+      - reward
+      - training.curriculum
+      - training.eval_every_steps
+      - training.validation_episodes
+      - training.torch_threads
+      - training.use_checkpoint
+      - training.tensorboard
+      - training.ppo
+    outs:
+      - models/ppo
+
+  train_dqn:
+    cmd: python pipeline/train_dqn.py
+    deps:
+      - pipeline/train_dqn.py
+      - src/satavoid/training
+      - src/satavoid/env
+      - src/satavoid/astro
+      - src/satavoid/scenario
+      - src/satavoid/controllers/learned.py
+      - data/blueprints
+    params:
+      - physics
+      - scenario
+      - env
+      - reward
+      - training.curriculum
+      - training.eval_every_steps
+      - training.validation_episodes
+      - training.torch_threads
+      - training.use_checkpoint
+      - training.tensorboard
+      - training.dqn
+    outs:
+      - models/dqn
+
+  evaluate:
+    cmd: python pipeline/evaluate.py
+    deps:
+      - pipeline/evaluate.py
+      - src/satavoid/evaluation
+      - src/satavoid/controllers
+      - src/satavoid/env
+      - src/satavoid/astro
+      - src/satavoid/scenario
+      - data/blueprints
+      - models/ppo
+      - models/dqn
+    params:
+      - physics
+      - env
+      - reward
+      - controllers
+      - evaluation
+      - training.dqn.a0
+    outs:
+      - data/eval
+      - data/telemetry
+    metrics:
+      - reports/metrics.json:
+          cache: false
+
+  report:
+    cmd: python pipeline/report.py
+    deps:
+      - pipeline/report.py
+      - src/satavoid/reporting
+      - reports/metrics.json
+      - data/eval
+      - data/telemetry
+      - models/ppo
+      - models/dqn
+    params:
+      - report
+      - training.curriculum
+      - scenario.sat_radius_m
+      - scenario.debris_radius_m
+      - scenario.margin_m
+      - reward.safety_buffer_m
+    outs:
+      - reports/tables:
+          cache: false
+      - reports/figures:
+          cache: false
+      - reports/README.md:
+          cache: false

@@ -37,6 +37,12 @@ tle:
   synthetic_seed: 424242
   synthetic_geo_count: 600
   synthetic_debris_count: 200
+  synthetic_epoch_utc: '2024-12-03T00:00:00'
+  geo_mean_motion_rev_per_day:
+  - 0.9
+  - 1.1
+  geo_max_eccentricity: 0.1
+  geo_max_inclination_deg: 180.0
   out_dir: data/raw/tle
 scenario:
   source: synthetic
@@ -144,6 +150,8 @@ controllers:
     fd_step_mps: 0.001
     max_iterations: 20
     replan: false
+    replan_horizon_s: 600.0
+    bound_margin: 0.001
 training:
   curriculum:
   - name: basic
@@ -213,6 +221,8 @@ evaluation:
   batch_size: 250
   telemetry: true
   row_group_rows: 200000
+  require_models: false
+  models_dir: models
 tracking:
   tracking_uri: null
   experiment_name: satavoid

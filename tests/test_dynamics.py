@@ -58,8 +58,9 @@ def test_rk4_two_body_conserves_energy_and_angular_momentum(day_table, speed_fac
 
 def test_semi_implicit_euler_energy_error_is_bounded(day_table):
     r0, v0 = geo_state()
-    rs, vs = D.propagate(r0, v0, 1.0, 86400, day_table, GRID_S, TWO_BODY,
-                         method="semi_implicit_euler", keep=True)
+    rs, vs = D.propagate(
+        r0, v0, 1.0, 86400, day_table, GRID_S, TWO_BODY, method="semi_implicit_euler", keep=True
+    )
     energy, h = energy_and_h(rs, vs)
     de = relative_drift(energy)
     # first-order method: O(dt) energy error (measured max 5.3e-9) that oscillates, no drift
@@ -73,8 +74,9 @@ def test_semi_implicit_euler_energy_error_does_not_grow_over_many_orbits(day_tab
     """LEO, 14 orbits in a day: the energy error of the last orbit equals that of the first."""
     r0 = np.array([7.0e6, 0.0, 0.0])
     v0 = 1.02 * np.sqrt(MU / 7.0e6) * np.array([0.0, np.cos(0.9), np.sin(0.9)])
-    rs, vs = D.propagate(r0, v0, 1.0, 86400, day_table, GRID_S, TWO_BODY,
-                         method="semi_implicit_euler", keep=True)
+    rs, vs = D.propagate(
+        r0, v0, 1.0, 86400, day_table, GRID_S, TWO_BODY, method="semi_implicit_euler", keep=True
+    )
     energy, _ = energy_and_h(rs, vs)
     de = relative_drift(energy)
     period = int(2 * np.pi * np.sqrt((1.0 / (2.0 / 7.0e6 - v0 @ v0 / MU)) ** 3 / MU))
@@ -99,7 +101,7 @@ def test_rk4_is_fourth_order_against_the_exact_circular_orbit(day_table):
     assert errs[120.0] / errs[60.0] == pytest.approx(16.0, rel=0.1)
     assert errs[240.0] / errs[120.0] == pytest.approx(16.0, rel=0.1)
     r, _ = D.propagate(r0, v0, 10.0, 8640, day_table, GRID_S, TWO_BODY)
-    assert np.linalg.norm(r - exact_circular(DAY_S)) < 1e-5  # measured ~1e-7 m
+    assert np.linalg.norm(r - exact_circular(DAY_S)) < 1e-5  # measured 5.9e-6 m
 
 
 def test_geo_period_matches_keplers_third_law(day_table):
@@ -117,7 +119,7 @@ def test_geo_period_matches_keplers_third_law(day_table):
     t_return = (k + brentq(y_hermite, 0.0, 1.0, xtol=1e-14)) * dt
     kepler = 2 * np.pi * np.sqrt(C.R_GEO_M**3 / MU)
     assert kepler == pytest.approx(C.SIDEREAL_DAY_S, abs=1e-6)
-    assert abs(t_return - kepler) < 1e-3  # brief: < 0.1 s
+    assert abs(t_return - kepler) < 1e-3  # brief: < 0.1 s; measured 1.5e-9 s
 
 
 # ----------------------------------------------------------------------------- force model
@@ -128,8 +130,9 @@ def reference_acceleration(r, sun, moon, j2=True):
     if j2:
         x, y, z = r
         f = 1.5 * C.J2_EARTH * MU * C.R_EARTH_M**2 / rn**5
-        a = a + f * np.array([x * (5 * z * z / rn**2 - 1), y * (5 * z * z / rn**2 - 1),
-                              z * (5 * z * z / rn**2 - 3)])
+        a = a + f * np.array(
+            [x * (5 * z * z / rn**2 - 1), y * (5 * z * z / rn**2 - 1), z * (5 * z * z / rn**2 - 3)]
+        )
     for mu_b, s in ((C.MU_SUN_M3PS2, sun), (C.MU_MOON_M3PS2, moon)):
         d = s - r
         a = a + mu_b * (d / np.linalg.norm(d) ** 3 - s / np.linalg.norm(s) ** 3)
@@ -154,8 +157,7 @@ def test_perturbation_magnitudes_at_geo(day_table):
     a_sun = np.linalg.norm(D.acceleration(r, e, D.force_model(False, True, False)) - base)
     a_moon = np.linalg.norm(D.acceleration(r, e, D.force_model(False, False, True)) - base)
     # J2 in the equatorial plane: exactly 1.5 J2 mu Re^2 / r^4 (= 8.33e-6 m/s^2)
-    assert a_j2 == pytest.approx(1.5 * C.J2_EARTH * MU * C.R_EARTH_M**2 / C.R_GEO_M**4,
-                                 rel=1e-12)
+    assert a_j2 == pytest.approx(1.5 * C.J2_EARTH * MU * C.R_EARTH_M**2 / C.R_GEO_M**4, rel=1e-12)
     assert 7e-6 < a_j2 < 9e-6
     # third bodies are tidal (indirect term): mu_b r / d^3 * [1, 2], not mu_b / d^2
     for a, mu_b, s in ((a_sun, C.MU_SUN_M3PS2, e[0:3]), (a_moon, C.MU_MOON_M3PS2, e[6:9])):
@@ -170,8 +172,11 @@ def test_each_force_switch_changes_a_one_day_geo_orbit(day_table):
     r0, v0 = geo_state()
     full, _ = D.propagate(r0, v0, 10.0, 8640, day_table, GRID_S, D.force_model())
     shifts = {}
-    for name, cfg in {"j2": (False, True, True), "sun": (True, False, True),
-                      "moon": (True, True, False)}.items():
+    for name, cfg in {
+        "j2": (False, True, True),
+        "sun": (True, False, True),
+        "moon": (True, True, False),
+    }.items():
         r, _ = D.propagate(r0, v0, 10.0, 8640, day_table, GRID_S, D.force_model(*cfg))
         shifts[name] = np.linalg.norm(r - full)
     # measured: J2 19.7 km (DESIGN: ~20 km), Sun 4.6 km, Moon 9.5 km
@@ -187,7 +192,7 @@ def test_backward_propagation_retraces_forward(day_table):
     r1, v1 = D.propagate(r0, v0, 10.0, 20, day_table, GRID_S, fm, acc=acc)
     rb, vb = D.propagate(r1, v1, -10.0, 20, day_table, GRID_S, fm, t0_s=200.0, acc=acc)
     assert np.linalg.norm(r1 - r0) > 1e5
-    assert np.linalg.norm(rb - r0) < 1e-6  # measured ~1e-8 m
+    assert np.linalg.norm(rb - r0) < 1e-6  # measured 2e-10 m
     assert np.linalg.norm(vb - v0) < 1e-9
 
 
@@ -239,8 +244,10 @@ def test_ephemeris_interpolation_error_is_bounded(epoch):
     sun = np.linalg.norm(interp[:, 0:3] - direct[:, 0:3], axis=1).max()
     moon = np.linalg.norm(interp[:, 6:9] - direct[:, 6:9], axis=1).max()
     moon_v = np.linalg.norm(interp[:, 9:12] - direct[:, 9:12], axis=1).max()
-    print(f"[measured] ephemeris {epoch}: Sun {sun:.4f} m, Moon {moon:.4f} m, "
-          f"Moon velocity {moon_v:.2e} m/s")
+    print(
+        f"[measured] ephemeris {epoch}: Sun {sun:.4f} m, Moon {moon:.4f} m, "
+        f"Moon velocity {moon_v:.2e} m/s"
+    )
     # measured Sun 0.010 m, Moon 0.52 m (brief: < 1 m and < 5 m)
     assert sun < 0.02
     assert moon < 0.75
@@ -275,7 +282,7 @@ def test_burn_larger_than_the_fuel_uses_exactly_the_remaining_fuel():
     mass = np.array([1000.0, 500.0])
     fuel = np.array([1e-3, 0.0])
     acc, dv, used = D.thrust_and_fuel(action, mass, fuel, 0.15, 10.0, 300.0)
-    assert used[0] == pytest.approx(1e-3, rel=1e-9)
+    assert used[0] == 1e-3
     assert dv[0] == pytest.approx(VE * np.log(1000.0 / (1000.0 - 1e-3)), rel=1e-9)
     assert np.linalg.norm(acc[0]) * 10.0 == pytest.approx(dv[0], rel=1e-12)
     np.testing.assert_allclose(acc[0] / np.linalg.norm(acc[0]), [2**-0.5, 2**-0.5, 0.0])
@@ -288,8 +295,9 @@ def test_repeated_burns_until_empty_match_tsiolkovsky():
     mass, fuel = np.array([1000.0]), np.array([5.0])
     total_dv, burns = 0.0, 0
     for _ in range(200):
-        acc, dv, used = D.thrust_and_fuel(np.array([[1.0, 0.0, 0.0]]), mass, fuel, 0.15, 10.0,
-                                          300.0)
+        acc, dv, used = D.thrust_and_fuel(
+            np.array([[1.0, 0.0, 0.0]]), mass, fuel, 0.15, 10.0, 300.0
+        )
         if used[0] == 0.0:
             assert dv[0] == 0.0 and not acc.any()
             break
@@ -297,8 +305,11 @@ def test_repeated_burns_until_empty_match_tsiolkovsky():
         mass, fuel = mass - used, fuel - used
         burns += 1
         assert fuel[0] >= 0.0
-    assert burns > 10 and fuel[0] == pytest.approx(0.0, abs=1e-12)
-    assert total_dv == pytest.approx(VE * np.log(1000.0 / 995.0), rel=1e-9)
+    budget = VE * np.log(1000.0 / 995.0)  # 14.74 m/s: 9 full 1.5 m/s burns and a partial one
+    print(f"[measured] burns {burns}, fuel left {fuel[0]:.3e} kg, dv {total_dv:.12f} m/s")
+    assert burns == int(np.ceil(budget / 1.5)) == 10
+    assert fuel[0] == 0.0  # exactly: the last, scaled burn uses exactly the fuel left
+    assert total_dv == pytest.approx(budget, rel=1e-9)
 
 
 def test_check_actions_rejects_nan_inf_and_wrong_shape():
@@ -326,14 +337,13 @@ def test_rtn_basis_is_orthonormal_with_r_radial():
     v = rng.normal(size=(50, 3)) * 3e3
     B = D.rtn_basis(r, v)
     assert B.shape == (50, 3, 3)
-    np.testing.assert_allclose(B @ np.swapaxes(B, -1, -2), np.broadcast_to(np.eye(3), B.shape),
-                               atol=1e-14)
+    np.testing.assert_allclose(
+        B @ np.swapaxes(B, -1, -2), np.broadcast_to(np.eye(3), B.shape), atol=1e-14
+    )
     np.testing.assert_allclose(np.linalg.det(B), 1.0, atol=1e-14)
-    np.testing.assert_allclose(B[:, 0], r / np.linalg.norm(r, axis=1, keepdims=True),
-                               atol=1e-15)
+    np.testing.assert_allclose(B[:, 0], r / np.linalg.norm(r, axis=1, keepdims=True), atol=1e-15)
     h = np.cross(r, v)
-    np.testing.assert_allclose(B[:, 2], h / np.linalg.norm(h, axis=1, keepdims=True),
-                               atol=1e-15)
+    np.testing.assert_allclose(B[:, 2], h / np.linalg.norm(h, axis=1, keepdims=True), atol=1e-15)
     assert (np.einsum("ij,ij->i", B[:, 1], v) > 0).all()  # T along the motion
 
 
@@ -379,10 +389,12 @@ def test_segment_min_distance_on_a_real_crossing_at_geo(day_table):
     r0 = np.array([r_a, r_a + miss])
     v0 = np.array([v_a, v_a + v_rel])
     t_tca = 3.7
-    back, back_v = D.propagate(r0, v0, -0.01, int(round(t_tca / 0.01)), day_table, GRID_S,
-                               fm, t0_s=t_tca, keep=True)
-    fwd, fwd_v = D.propagate(r0, v0, 0.01, int(round((10 - t_tca) / 0.01)), day_table, GRID_S,
-                             fm, t0_s=t_tca, keep=True)
+    back, back_v = D.propagate(
+        r0, v0, -0.01, int(round(t_tca / 0.01)), day_table, GRID_S, fm, t0_s=t_tca, keep=True
+    )
+    fwd, fwd_v = D.propagate(
+        r0, v0, 0.01, int(round((10 - t_tca) / 0.01)), day_table, GRID_S, fm, t0_s=t_tca, keep=True
+    )
     start_r, start_v, end_r, end_v = back[-1], back_v[-1], fwd[-1], fwd_v[-1]
     fine = np.concatenate([back[::-1], fwd[1:]])
     true_min = np.linalg.norm(fine[:, 1] - fine[:, 0], axis=1).min()

@@ -95,8 +95,9 @@ def day_runs(astropy_splines):
     r0, v0 = geo_state()
     out = {}
     for name, (cfg, _tol) in CONFIGS.items():
-        rs, vs = D.propagate(r0, v0, DT_S, n, table, GRID_S, D.force_model(*cfg),
-                             method="rk4", keep=True)
+        rs, vs = D.propagate(
+            r0, v0, DT_S, n, table, GRID_S, D.force_model(*cfg), method="rk4", keep=True
+        )
         ref_r, ref_v = hapsira_reference(*cfg, astropy_splines, tofs)
         out[name] = (rs[::every], vs[::every], ref_r, ref_v)
     return out
@@ -122,8 +123,10 @@ def test_rk4_matches_hapsira_cowell_over_one_day(day_runs, name):
     tol = CONFIGS[name][1]
     err = np.linalg.norm(rs - ref_r, axis=1)
     verr = np.linalg.norm(vs - ref_v, axis=1)
-    print(f"[measured] hapsira {name}: max position error {err.max():.3e} m over the day, "
-          f"end {err[-1]:.3e} m, max velocity error {verr.max():.3e} m/s")
+    print(
+        f"[measured] hapsira {name}: max position error {err.max():.3e} m over the day, "
+        f"end {err[-1]:.3e} m, max velocity error {verr.max():.3e} m/s"
+    )
     assert len(err) == 25
     assert err.max() < tol, f"{name}: max position error {err.max():.3e} m"
     assert err[-1] < tol
@@ -137,8 +140,10 @@ def test_reference_perturbations_are_large_compared_with_the_tolerance(day_runs)
     full = day_runs["j2_sun_moon"][2]
     d_j2 = np.linalg.norm(j2[-1] - two_body[-1])
     d_3b = np.linalg.norm(full[-1] - j2[-1])
-    print(f"[measured] one-day effect in the hapsira reference: J2 {d_j2:.1f} m, "
-          f"Sun+Moon {d_3b:.1f} m")
+    print(
+        f"[measured] one-day effect in the hapsira reference: J2 {d_j2:.1f} m, "
+        f"Sun+Moon {d_3b:.1f} m"
+    )
     assert d_j2 > 10e3  # ~20 km
     assert d_3b > 1e3  # Sun + Moon: ~10 km
 
@@ -157,8 +162,9 @@ def dop853_own_model(r0, v0, t_end, table, grid_s, fm, t_eval, rtol=1e-13):
     edges = np.append(np.arange(0.0, t_end, grid_s), t_end)
     for a, b in zip(edges[:-1], edges[1:]):
         # max_step keeps the dense output (7th order) well below a micrometre between steps
-        sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=rtol, atol=1e-9,
-                        max_step=100.0, dense_output=True)
+        sol = solve_ivp(
+            rhs, (a, b), y, method="DOP853", rtol=rtol, atol=1e-9, max_step=100.0, dense_output=True
+        )
         assert sol.success
         sel = (t_eval >= a) & (t_eval <= b)
         out[sel] = sol.sol(t_eval[sel]).T
@@ -183,8 +189,10 @@ def test_rk4_10s_matches_dop853_of_own_force_model(own_reference):
     r0, v0 = geo_state()
     rs, vs = D.propagate(r0, v0, DT_S, int(SPAN_S / DT_S), table, GRID_S, fm, keep=True)
     err = np.linalg.norm(rs[::10] - ref[:, :3], axis=1)
-    print(f"[measured] RK4 10 s vs DOP853 (own model), 10,000 s: max {err.max():.3e} m, "
-          f"end {err[-1]:.3e} m")
+    print(
+        f"[measured] RK4 10 s vs DOP853 (own model), 10,000 s: max {err.max():.3e} m, "
+        f"end {err[-1]:.3e} m"
+    )
     # brief: < 1 mm; measured ~9e-8 m (the reference's own noise level)
     assert err.max() < 1e-6, f"max {err.max():.3e} m"
 
@@ -200,8 +208,10 @@ def test_semi_implicit_euler_drift_is_in_the_documented_band(own_reference):
         n = int(SPAN_S / dt)
         r, _ = D.propagate(r0, v0, dt, n, table, GRID_S, fm, method="semi_implicit_euler")
         errs[dt] = np.linalg.norm(r - ref[-1, :3])
-    print(f"[measured] semi-implicit Euler vs DOP853 after 10,000 s: dt 1 s {errs[1.0]:.1f} m, "
-          f"dt 2 s {errs[2.0]:.1f} m")
+    print(
+        f"[measured] semi-implicit Euler vs DOP853 after 10,000 s: dt 1 s {errs[1.0]:.1f} m, "
+        f"dt 2 s {errs[2.0]:.1f} m"
+    )
     lo, hi = EULER_DRIFT_BAND_M
     assert lo < errs[1.0] < hi, f"Euler 1 s drift {errs[1.0]:.1f} m"
     # first order: doubling the step doubles the drift

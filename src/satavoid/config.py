@@ -96,7 +96,29 @@ class TleConfig(_Model):
     synthetic_seed: Seed = 424242
     synthetic_geo_count: PosInt = 600
     synthetic_debris_count: PosInt = 200
+    synthetic_epoch_utc: str = "2024-12-03T00:00:00"  # newest epoch of the synthetic catalog
+    # GEO-regime classifier (satavoid.astro.tle.geo_mask), used to cut the snapshot's
+    # active.tle down to the `geo` group: mean motion in [lo, hi] rev/day, eccentricity
+    # below the maximum, inclination up to the maximum (180: IGSO ring crossers included).
+    geo_mean_motion_rev_per_day: tuple[PosFloat, PosFloat] = (0.9, 1.1)
+    geo_max_eccentricity: Annotated[float, Field(gt=0, le=1)] = 0.1
+    geo_max_inclination_deg: Annotated[float, Field(gt=0, le=180)] = 180.0
     out_dir: str = "data/raw/tle"
+
+    @model_validator(mode="after")
+    def _tle_ranges(self) -> TleConfig:
+        _check_range("geo_mean_motion_rev_per_day", *self.geo_mean_motion_rev_per_day)
+        if len(set(self.groups)) != len(self.groups):
+            raise ValueError(f"groups must not repeat (got {list(self.groups)})")
+        from datetime import datetime
+
+        try:
+            datetime.fromisoformat(self.synthetic_epoch_utc)
+        except ValueError:
+            raise ValueError(
+                f"synthetic_epoch_utc must be an ISO date-time (got {self.synthetic_epoch_utc!r})"
+            ) from None
+        return self
 
 
 # --------------------------------------------------------------------------- scenarios
@@ -245,10 +267,14 @@ class ImpulsiveConfig(_Model):
 
 
 class OptimalConfig(_Model):
+    # planned miss = clearance_factor * r_eff (docs/optimal.md: the smallest factor that keeps
+    # >= 99.5% success once the plan is checked by simulation)
     clearance_factor: Annotated[float, Field(ge=1.0)] = 1.5
-    fd_step_mps: PosFloat = 1e-3
-    max_iterations: PosInt = 20
-    replan: bool = False
+    fd_step_mps: PosFloat = 1e-3  # finite-difference delta-v for the state-transition block
+    max_iterations: PosInt = 20  # burn-schedule fixed point + simulated-feasibility corrections
+    replan: bool = False  # re-plan when a new object comes on a collision course
+    replan_horizon_s: PosFloat = 600.0  # screening horizon of the re-plan trigger
+    bound_margin: Annotated[float, Field(ge=0, lt=1)] = 1e-3  # dv_bound_mps *= (1 - margin)
 
 
 class ControllersConfig(_Model):
@@ -331,6 +357,8 @@ class EvaluationConfig(_Model):
     batch_size: PosInt = 250
     telemetry: bool = True
     row_group_rows: PosInt = 200_000
+    require_models: bool = False  # False: a missing ppo/dqn model is skipped with a notice
+    models_dir: str = "models"
 
 
 class TrackingConfig(_Model):

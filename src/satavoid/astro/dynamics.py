@@ -306,7 +306,8 @@ def thrust_and_fuel(
         a = a * scale[:, None]
         dv = np.where(over, dv_avail, dv)
     used = mass_kg * (-np.expm1(-dv / ve))
-    used = np.minimum(used, fuel_kg)
+    # a scaled burn uses exactly the fuel left (not m - dry, which leaves ~1e-15 kg residue)
+    used = np.where(over, fuel_kg, np.minimum(used, fuel_kg))
     return a, dv, used
 
 

@@ -205,8 +205,11 @@ def _validate(l1: str, l2: str, n1: int, n2: int) -> tuple[str, int] | None:
         return f"line 2 inclination {inc} deg outside 0..180", n2
     if not 0.0 <= ecc < 1.0:
         return f"line 2 eccentricity {ecc} outside [0, 1)", n2
-    for value, what in ((raan, "right ascension of the node"), (argp, "argument of perigee"),
-                        (ma, "mean anomaly")):
+    for value, what in (
+        (raan, "right ascension of the node"),
+        (argp, "argument of perigee"),
+        (ma, "mean anomaly"),
+    ):
         if not 0.0 <= value <= 360.0:
             return f"line 2 {what} {value} deg outside 0..360", n2
     if not mm > 0.0:

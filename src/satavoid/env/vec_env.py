@@ -35,6 +35,7 @@ class SatAvoidVecEnv(VecEnv):
         self._actions = np.zeros((n_envs, 3))
         obs_space = spaces.Box(-CLIP, CLIP, shape=(obs_dim(params),), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.render_mode = None
         super().__init__(n_envs, obs_space, act_space)
 
     # ------------------------------------------------------------------ curriculum

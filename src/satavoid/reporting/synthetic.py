@@ -130,13 +130,18 @@ class _Policy:
         self.late = rng.random() < (0.06 if key == "ppo" else 0.0)
         self.start_step = ttc_step - 1 if self.late else 1
         self.target = rng.uniform(1.2, 2.5) * d_safe
-        self.react_tau = rng.uniform(20.0, 200.0)
+        self.react_tau = rng.uniform(40.0, 400.0)
+        self._ov = np.zeros(3)
+        self.rb_lateral = rng.uniform(0.0, 0.04)
         self.imp_noise = rng.uniform(0.1, 1.6)
         self.imp_hold: int | None = None
         self.imp_dir = np.zeros(3)
         self.imp_acc = 0.0
         self.opt_done = False
-        self.dqn_bias = rng.random() < 0.5
+        lazy = rng.random() < 0.6
+        self.dqn_p = 0.015 if lazy else 0.5
+        self.dqn_axis = (int(rng.integers(0, 3)), float(rng.choice([-1.0, 1.0]))) if (
+            not lazy and rng.random() < 0.6) else None
 
     def act(self, k: int, p: np.ndarray, wr: np.ndarray, r_hat: np.ndarray) -> np.ndarray:
         rng, key = self.rng, self.key
@@ -150,11 +155,19 @@ class _Policy:
                 return np.zeros(3)
             if miss < self.target and tstar > 0:
                 return u * rng.uniform(0.8, 1.0)
-            return rng.normal(scale=0.12, size=3)  # the paper's PPO keeps burning
+            noise = rng.normal(scale=0.12, size=3)  # the paper's PPO keeps burning
+            if tstar <= 0:  # threat passed: null the drift away from the slot
+                return noise - self._ov / (self.a_max * self.dt)
+            return noise
         if key == "dqn":
-            if rng.random() < (0.55 if self.dqn_bias else 0.3):
+            # discrete {0, +-a0 e_i}: mostly idle in 60% of episodes (late, often too late),
+            # a persistent one-axis drift in some (the paper's "wide orbits")
+            if rng.random() < self.dqn_p:
                 a = np.zeros(3)
-                a[rng.integers(0, 3)] = rng.choice([-1.0, 1.0])
+                if self.dqn_axis is not None:
+                    a[self.dqn_axis[0]] = self.dqn_axis[1]
+                else:
+                    a[rng.integers(0, 3)] = rng.choice([-1.0, 1.0])
                 return a
             return np.zeros(3)
         if key == "rule_based":
@@ -164,7 +177,9 @@ class _Policy:
                 return np.zeros(3)
             rho = 1 / (1 + math.exp(-(cfg.alpha_d * self.r_eff / max(d, 1.0)
                                       + cfg.alpha_tau * (cfg.tau_crit_s - tstar) / cfg.tau_crit_s)))
-            t = rho * (-_unit(p) + cfg.beta * _unit(wr))
+            # the paper's T = T_max rho (u + beta v_rel) pushes along the line of approach,
+            # which barely helps; a random lateral share lets some episodes escape
+            t = rho * (-_unit(p) + cfg.beta * _unit(wr) + self.rb_lateral * u)
             return np.clip(t, -1, 1)
         if key == "impulsive":
             if self.imp_hold is None:
@@ -249,6 +264,7 @@ def _simulate(key: str, bp: _Blueprint, params: Params, max_steps: int, dt: floa
         rn0, _ = bp.nominal(t0)
         p = bp.debris_rel(t0) - o
         wr = bp.w - ov
+        pol._ov = ov
         action = np.clip(pol.act(k, p, wr, _unit(rn0)), -1.0, 1.0)
         if fuel <= 0:
             action = np.zeros(3)
@@ -392,7 +408,7 @@ def write_synthetic_inputs(
     max_steps: int = 50,
     seed: int = 0,
     training_logs: Sequence[str] = ("ppo",),
-    timeout_offset_m: float = 20_000.0,
+    timeout_offset_m: float = 8000.0,
 ) -> SyntheticPaths:
     """Write a synthetic set of the report stage's inputs under `root` (see module doc)."""
     import pyarrow as pa

@@ -1,0 +1,140 @@
+"""Stage evaluate: every controller on the same eval blueprints; metrics, episodes, telemetry.
+
+Outputs are written to temporary paths and swapped in only when every controller finished,
+so a failed or interrupted run leaves no partial output behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from satavoid.config import Params
+from satavoid.evaluation.metrics import metrics_from_episodes, write_metrics
+from satavoid.evaluation.runner import run_controller
+from satavoid.evaluation.telemetry import TelemetryWriter
+from satavoid.scenario.store import load_split
+from satavoid.tracking import EVAL_RUN_FILE, log_metrics_flat, start_run, tracking_uri
+
+LEARNED = ("ppo", "dqn")
+
+
+def resolve_controllers(params: Params, models_dir: str | Path) -> tuple[list, list[str]]:
+    """Controllers to run, and notices for the ones skipped (missing models)."""
+    from satavoid.controllers import make_controller
+
+    ctrls, notices = [], []
+    for name in params.evaluation.controllers:
+        path = None
+        if name in LEARNED:
+            path = Path(models_dir) / name / "model.zip"
+            if not path.exists():
+                msg = (f"no {name} model at {path} (produced by `dvc repro train_{name}`)")
+                if params.evaluation.require_models:
+                    raise FileNotFoundError(msg)
+                notices.append(f"skipped {name}: {msg}")
+                continue
+        ctrls.append(make_controller(name, params, model_path=path))
+    return ctrls, notices
+
+
+def _replace(tmp: Path, final: Path) -> None:
+    if final.is_dir():
+        shutil.rmtree(final)
+    elif final.exists():
+        final.unlink()
+    final.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(tmp, final)
+
+
+def run(
+    params: Params,
+    blueprint_dir: str | Path | None = None,
+    models_dir: str | Path | None = None,
+    metrics_path: str | Path = "reports/metrics.json",
+    episodes_path: str | Path = "data/eval/episodes.parquet",
+    telemetry_dir: str | Path = "data/telemetry",
+    log_mlflow: bool = True,
+    progress: bool = True,
+) -> dict:
+    ev = params.evaluation
+    bps = load_split(params, "eval", blueprint_dir, limit=ev.episodes)
+    if not bps:
+        raise ValueError("the eval split is empty")
+    ctrls, notices = resolve_controllers(params, models_dir or ev.models_dir)
+    for n in notices:
+        print(f"NOTICE: {n}")
+    if not ctrls:
+        raise ValueError("no controller to evaluate (evaluation.controllers)")
+
+    from satavoid.evaluation.bound import dv_bounds
+
+    t0 = time.perf_counter()
+    bounds = np.asarray(dv_bounds(params, bps), dtype=float)
+    print(f"dv bounds for {len(bps)} episodes in {time.perf_counter() - t0:.1f} s")
+
+    metrics_path, episodes_path, telemetry_dir = (Path(metrics_path), Path(episodes_path),
+                                                  Path(telemetry_dir))
+    tel_tmp = telemetry_dir.with_name(telemetry_dir.name + ".tmp")
+    shutil.rmtree(tel_tmp, ignore_errors=True)
+    frames, timings = [], {}
+    for ctrl in ctrls:
+        writer = TelemetryWriter(tel_tmp, ctrl.name, ev.row_group_rows) if ev.telemetry else None
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(bps), desc=f"evaluate[{ctrl.name}]", unit="ep")
+        t0 = time.perf_counter()
+        try:
+            df = run_controller(params, ctrl, bps, batch_size=ev.batch_size, telemetry=writer,
+                                dv_bounds=bounds, progress=bar)
+        finally:
+            if writer is not None:
+                writer.close()
+            if bar is not None:
+                bar.close()
+        timings[ctrl.name] = time.perf_counter() - t0
+        frames.append(df)
+    episodes = pd.concat(frames, ignore_index=True)
+    metrics = metrics_from_episodes(episodes)
+
+    ep_tmp = episodes_path.with_name(episodes_path.name + ".tmp")
+    ep_tmp.parent.mkdir(parents=True, exist_ok=True)
+    episodes.to_parquet(ep_tmp, index=False, compression="zstd")
+    met_tmp = metrics_path.with_name(metrics_path.name + ".tmp2")
+    write_metrics(metrics, met_tmp)
+    if ev.telemetry:
+        _replace(tel_tmp, telemetry_dir)
+    _replace(ep_tmp, episodes_path)
+    _replace(met_tmp, metrics_path)
+    for name, secs in timings.items():
+        m = metrics[name]
+        print(f"{name:>11}: success {m['success_rate']:.3f}  collisions {m['collisions']:4d}  "
+              f"dv {m['avg_delta_v_mps']:.3f} m/s  eff {m['dv_efficiency']}  ({secs:.1f} s)")
+    if log_mlflow:
+        _log_mlflow(params, metrics, metrics_path, notices, timings)
+    return metrics
+
+
+def _log_mlflow(params, metrics, metrics_path: Path, notices, timings) -> None:
+    try:
+        import mlflow
+
+        with start_run(params, stage="evaluate") as run:
+            log_metrics_flat(metrics)
+            log_metrics_flat({k: {"eval_seconds": v} for k, v in timings.items()})
+            mlflow.log_artifact(str(metrics_path))
+            if notices:
+                mlflow.set_tag("notices", "; ".join(notices)[:5000])
+            info = {"run_id": run.info.run_id, "tracking_uri": tracking_uri(params)}
+        Path(EVAL_RUN_FILE).parent.mkdir(parents=True, exist_ok=True)
+        Path(EVAL_RUN_FILE).write_text(json.dumps(info, indent=2) + "\n")
+    except Exception as exc:  # tracking must never lose the evaluation itself
+        print(f"WARNING: MLflow logging failed ({exc}); results are on disk")
