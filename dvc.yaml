@@ -11,7 +11,8 @@ stages:
     params:
       - tle
     outs:
-      - data/raw/tle
+      - data/raw/tle:
+          persist: true  # keeps the 2-hour CelesTrak no-refetch rule working under dvc repro
 
   build_blueprints:
     cmd: python pipeline/build_blueprints.py

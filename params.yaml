@@ -171,6 +171,9 @@ training:
   torch_threads: 1
   use_checkpoint: best
   tensorboard: false
+  env_seed: null
+  checkpoint_every_steps: 100000
+  cache_dir: .cache/train
   ppo:
     total_timesteps: 1000000
     n_envs: 8
@@ -209,6 +212,7 @@ training:
     exploration_final_eps: 0.05
     max_grad_norm: 0.5
     seed: 11
+    log_every_steps: 10000
 evaluation:
   controllers:
   - ppo

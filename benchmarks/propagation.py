@@ -171,6 +171,27 @@ def truth(r0, v0, span_s, splines, j2=True):
     return sol.y[: 3 * n, -1].reshape(n, 3)
 
 
+def own_model_reference(r0, v0, span_s):
+    """DOP853, rtol 1e-13, of OUR force model (dynamics.acceleration with our ephemeris
+    table), one solve per node interval since the Hermite table is only C1 at the nodes."""
+    table = E.ephemeris_table(EPOCH, span_s, GRID_S)
+    fm = D.force_model()
+    n = len(r0)
+
+    def rhs(t, y):
+        e = D.interpolate(table, GRID_S, t)[0]
+        return np.concatenate([y[3 * n :], D.acceleration(y[: 3 * n].reshape(n, 3), e, fm).ravel()])
+
+    y = np.concatenate([np.ravel(r0), np.ravel(v0)])
+    edges = np.append(np.arange(0.0, span_s, GRID_S), span_s)
+    for a, b in zip(edges[:-1], edges[1:]):
+        sol = solve_ivp(rhs, (a, b), y, method="DOP853", rtol=1e-13, atol=1e-9, max_step=100.0)
+        if not sol.success:
+            raise RuntimeError(sol.message)
+        y = sol.y[:, -1]
+    return y[: 3 * n].reshape(n, 3)
+
+
 def max_err(r, ref):
     e = np.linalg.norm(np.asarray(r) - ref, axis=1)
     return float(e.max()), float(e[0])
@@ -257,6 +278,7 @@ def main(argv=None):
     err_ours_h = max_err(r_ours_h, truth_h)
     err_ref_h = max_err(refs[0][0], truth_h)
     err_ref_own_h = max_err(refs[0][0], paper_model_h)
+    err_ours_own_h = max_err(r_ours_h, own_model_reference(r0, v0, h))
 
     # accuracy at equal wall time: the span ours covers in the reference's wall time
     eq_span = min(rate_ours * wall_ref, args.max_equal_span_days * 86400.0)
@@ -275,8 +297,13 @@ def main(argv=None):
         ("  propagation only", f"{rate_ours_prop:,.0f}", "-"),
         ("wall s per sim day", f"{86400 / rate_ours:.3f}", f"{86400 / rate_ref:,.0f}"),
         (f"max error at {h:.0f} s vs truth (m)", f"{err_ours_h[0]:.2e}", f"{err_ref_h[0]:.1f}"),
-        (f"  vs own-model DOP853 at {h:.0f} s (m)", "(tests: 9e-8)", f"{err_ref_own_h[0]:.1f}"),
+        (
+            f"  vs own-model DOP853 at {h:.0f} s (m)",
+            f"{err_ours_own_h[0]:.2e}",
+            f"{err_ref_own_h[0]:.1f}",
+        ),
         (f"span in {wall_ref:.1f} s wall", f"{eq_span / 86400:.1f} d", f"{h:.0f} s"),
+        ("wall s used for that span", f"{wall_ours_eq:.2f}", f"{wall_ref:.2f}"),
         ("max error at that span (m)", f"{err_ours_eq[0]:.2e}", f"{err_ref_h[0]:.1f}"),
         (f"max error at {args.ours_span:.0f} s (m)", f"{err_ours_day[0]:.2e}", "-"),
     ]
@@ -324,6 +351,7 @@ def main(argv=None):
             "ours_at_common_horizon_agent_m": err_ours_h[1],
             "reference_at_common_horizon_m": err_ref_h[0],
             "reference_at_common_horizon_agent_m": err_ref_h[1],
+            "ours_vs_own_model_at_common_horizon_m": err_ours_own_h[0],
             "reference_vs_own_model_at_common_horizon_m": err_ref_own_h[0],
             "equal_wall_time_s": wall_ref,
             "ours_span_in_equal_wall_time_s": eq_span,

@@ -4,7 +4,7 @@ __version__ = "0.1.0"
 ENV_ID = "satavoid/SatAvoid-v0"
 
 
-def _register() -> None:
+def _register_env() -> None:
     try:
         import gymnasium
     except ImportError:  # pragma: no cover - gymnasium is a hard dependency
@@ -13,4 +13,17 @@ def _register() -> None:
         gymnasium.register(id=ENV_ID, entry_point="satavoid.env.gym_env:SatAvoidEnv")
 
 
-_register()
+def _offline_astropy() -> None:
+    """Never let astropy download IERS tables mid-run: results must not depend on the network
+    (the bundled IERS-B tables are used; offline machines would stall ~15 s per attempt)."""
+    try:
+        from astropy.utils import iers
+
+        iers.conf.auto_download = False
+        iers.conf.auto_max_age = None
+    except ImportError:  # pragma: no cover
+        pass
+
+
+_register_env()
+_offline_astropy()

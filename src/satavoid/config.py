@@ -326,6 +326,7 @@ class DQNConfig(_Model):
     exploration_final_eps: Prob = 0.05
     max_grad_norm: PosFloat = 0.5
     seed: Seed = 11
+    log_every_steps: PosInt = 10_000  # progress.csv / MLflow row interval (PPO: every rollout)
 
 
 class TrainingConfig(_Model):
@@ -342,6 +343,12 @@ class TrainingConfig(_Model):
     torch_threads: PosInt = 1
     use_checkpoint: Literal["best", "final"] = "best"
     tensorboard: bool = False
+    # per-env scenario streams (env seed, rank); None: scenario.train.seed
+    env_seed: Seed | None = None
+    # resume checkpoints (model, env, RNG, callbacks; DQN: replay buffer) every this many
+    # steps, into <cache_dir>/<algo>/ (relative to the working directory, never a DVC out)
+    checkpoint_every_steps: PosInt = 100_000
+    cache_dir: str = ".cache/train"
     ppo: PPOConfig = PPOConfig()
     dqn: DQNConfig = DQNConfig()
 

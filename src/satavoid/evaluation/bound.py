@@ -36,6 +36,13 @@ from satavoid.config import Params
 from satavoid.scenario.blueprint import Blueprint
 
 
+# sigma_max of the position-from-velocity block of near-circular relative motion grows with
+# the lever arm tau = TCA - t up to tau ~ 0.88 orbit (Clohessy-Wiltshire; ~21 h at GEO), so
+# the impulse at t = 0 is the best case for any TCA below this horizon. Beyond it the bound
+# takes the sampled maximum over impulse times instead (docs/optimal.md).
+MONOTONE_HORIZON_S = 12 * 3600.0
+
+
 # ----------------------------------------------------------------------------- pure core
 def single_threat_bound(b: np.ndarray, M: np.ndarray, r_eff: float) -> np.ndarray:
     """(r_eff - |b_j|)^+ / sigma_max(M_j) for each threat; b (k, 3), M (k, 3, 3)."""
@@ -252,8 +259,26 @@ def dv_bounds(params: Params, blueprints: list[Blueprint], chunk: int = 2000) ->
         r_eff = np.array([part[e].r_eff_m for e in ep])
         gap = np.maximum(r_eff - np.linalg.norm(lin.b, axis=-1), 0.0)
         smax = np.linalg.svd(lin.M[:, 0], compute_uv=False)[:, 0]
+        tca = threat_rows(params, part)[2]
+        long = tca > MONOTONE_HORIZON_S
+        if long.any():  # beyond the proven-monotone horizon: largest lever arm over [0, TCA]
+            smax[long] = np.maximum(smax[long], _max_lever_arm(params, part, ep[long],
+                                                               tca[long]))
         per = gap / smax * (1.0 - margin)
         np.maximum.at(out, start + ep, per)
+    return out
+
+
+def _max_lever_arm(params: Params, part: list[Blueprint], ep: np.ndarray, tca: np.ndarray,
+                   samples: int = 97) -> np.ndarray:
+    """max over impulse times in [0, TCA] of sigma_max(d r(TCA) / d v(t)), sampled."""
+    dt = params.physics.integration_step_s
+    out = np.zeros(len(ep))
+    for i, (e, t) in enumerate(zip(ep, tca)):
+        steps = tuple(np.unique(np.linspace(0, int(t // dt), samples).astype(int)).tolist())
+        _, lin = threat_linearisation(params, [part[e]], impulse_steps=steps)
+        rows = np.isclose(threat_rows(params, [part[e]])[2], t)
+        out[i] = np.linalg.svd(lin.M[rows], compute_uv=False)[..., 0].max()
     return out
 
 

@@ -332,17 +332,22 @@ def cumulative_dv(ctx: FigureContext) -> list[Path]:
         if top > 0 and df["delta_v_mps"].gt(0).any():
             pos = df.loc[df["delta_v_mps"] > 0, "delta_v_mps"]
             if top / max(float(pos.min()), 1e-12) > 100:
-                ax2.set_yscale("symlog", linthresh=max(float(pos.quantile(0.05)), 1e-3))
+                ax2.set_yscale("symlog", linthresh=max(float(pos.quantile(0.05)), 1e-3),
+                               linscale=0.5)
+                ax2.set_ylabel("Δv at episode end (m/s, symmetric log)")
+        ax2.set_ylim(0, top * 1.6 if top > 0 else 1.0)
         ax2.tick_params(axis="x", rotation=25)
-        ax2.legend(handles=[Patch(facecolor="0.6", alpha=0.55, label="quartiles (box), 1.5 IQR"),
+        ax2.legend(handles=[Patch(facecolor="0.6", alpha=0.55,
+                                  label="box: quartiles; whiskers: 1.5 IQR"),
                             Line2D([], [], marker="o", ls="", color="0.2", markersize=3,
                                    label="episodes")], loc="upper right", fontsize=8.5)
     else:
         _placeholder(ax2, "no episodes")
     ax2.set_xlabel("controller")
-    ax2.set_ylabel("Δv at episode end (m/s)")
+    if not ax2.get_ylabel() or ax2.get_ylabel() == "delta_v_mps":
+        ax2.set_ylabel("Δv at episode end (m/s)")
     ax2.set_title("Distribution of total Δv per episode")
-    fig.suptitle("Cumulative delta-v", fontsize=14, y=1.02)
+    fig.suptitle("Cumulative delta-v", fontsize=14)
     fig.tight_layout()
     return save(fig, ctx.out_dir, "cumulative_dv", ctx.dpi)
 
@@ -394,14 +399,15 @@ def min_distance(ctx: FigureContext) -> list[Path]:
         ax.set_xlim(0, None)
         ax.set_xlabel(f"time since episode start (s; control step = {ctx.dt:g} s)")
         ax.set_title(title)
-        handles, _ = ax.get_legend_handles_labels()
-        ax.legend(handles=handles + [Patch(facecolor="0.5", alpha=0.3,
-                                           label="interquartile range"), *zone],
-                  loc="upper right", fontsize=8.5)
     axes[0][0].set_ylabel("running minimum distance to any debris (m, log)")
-    fig.suptitle("Minimum distance over time (mean over episodes; ended episodes hold their "
-                 "last value)", fontsize=13, y=1.02)
-    fig.tight_layout()
+    handles = [Line2D([], [], color=color(k), lw=2, label=f"{display_name(k)} (mean)")
+               for k in keys]
+    handles += [Patch(facecolor="0.5", alpha=0.3, label="interquartile range"), *zone]
+    fig.suptitle("Minimum distance over time (ended episodes hold their last value)",
+                 fontsize=13)
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
+    fig.legend(handles=handles, loc="lower center", ncol=min(5, len(handles)), fontsize=9.5,
+               bbox_to_anchor=(0.5, 0.0))
     if rows:
         allrows = pd.concat(rows, ignore_index=True)
         _write_plot_csv(ctx, "min_distance.csv", allrows)
@@ -429,6 +435,38 @@ def _kde1_ok(v: np.ndarray) -> bool:
     return len(v) >= 2 and np.ptp(v) > 1e-12 * max(1.0, float(np.abs(v).max()))
 
 
+def _marginal(axm: plt.Axes, v: np.ndarray, c: Any, vertical: bool, lower: float | None
+              ) -> None:
+    """1-D KDE scaled to a peak of 1 (so narrow and wide controllers both show); a rug line
+    for a constant sample."""
+    v = v[np.isfinite(v)]
+    if len(v) == 0:
+        return
+    if _kde1_ok(v):
+        from scipy.stats import gaussian_kde
+
+        k = gaussian_kde(v)
+        pad = 3 * k.factor * float(np.std(v))
+        lo = float(v.min()) - pad
+        if lower is not None:
+            lo = max(lo, lower)
+        grid = np.linspace(lo, float(v.max()) + pad, 256)
+        dens = k(grid)
+        dens = dens / dens.max()
+        if vertical:
+            axm.fill_betweenx(grid, 0, dens, color=c, alpha=0.2)
+            axm.plot(dens, grid, color=c, lw=1.2)
+        else:
+            axm.fill_between(grid, 0, dens, color=c, alpha=0.2)
+            axm.plot(grid, dens, color=c, lw=1.2)
+    else:
+        val = float(v[0])
+        if vertical:
+            axm.axhline(val, color=c, lw=2.5, xmax=1.0)
+        else:
+            axm.axvline(val, color=c, lw=2.5, ymax=1.0)
+
+
 def reward_dv_kde(ctx: FigureContext) -> list[Path]:
     keys = ctx.episode_controllers()
     if not keys:
@@ -446,38 +484,37 @@ def reward_dv_kde(ctx: FigureContext) -> list[Path]:
         x = g["delta_v_mps"].to_numpy(float)
         y = g["reward"].to_numpy(float)
         c = color(key)
+        clip = ((0.0, None), (None, None))  # no negative delta-v
         if _kde_ok(x, y):
             sns.kdeplot(x=x, y=y, ax=ax, color=c, levels=6, thresh=0.08, linewidths=1.3,
-                        warn_singular=False)
+                        clip=clip, warn_singular=False)
             sns.kdeplot(x=x, y=y, ax=ax, color=c, levels=[0.5, 1.0], thresh=0.08, fill=True,
-                        alpha=0.15, warn_singular=False)
+                        alpha=0.15, clip=clip, warn_singular=False)
             handles.append(Line2D([], [], color=c, lw=2, label=f"{display_name(key)} (KDE)"))
         else:
             degenerate.append(display_name(key))
-            ax.scatter(x, y, s=14, color=c, alpha=0.7, marker="D", edgecolor="white", lw=0.3)
-            handles.append(Line2D([], [], color=c, marker="D", ls="",
+            ax.scatter(x, y, s=30, color=c, alpha=0.85, marker="D", edgecolor="black", lw=0.5,
+                       zorder=5)
+            handles.append(Line2D([], [], color=c, marker="D", ls="", markeredgecolor="black",
                                   label=f"{display_name(key)} (points: KDE degenerate)"))
-        for v, axm, vertical in ((x, axx, False), (y, axy, True)):
-            if _kde1_ok(v):
-                if vertical:
-                    sns.kdeplot(y=v, ax=axm, color=c, fill=True, alpha=0.2, warn_singular=False)
-                else:
-                    sns.kdeplot(x=v, ax=axm, color=c, fill=True, alpha=0.2, warn_singular=False)
-            else:
-                if vertical:
-                    sns.rugplot(y=v, ax=axm, color=c, height=0.15, lw=2)
-                else:
-                    sns.rugplot(x=v, ax=axm, color=c, height=0.15, lw=2)
+        _marginal(axx, x, c, vertical=False, lower=0.0)
+        _marginal(axy, y, c, vertical=True, lower=None)
     if degenerate:
         ctx.note("reward_dv_kde: no KDE for " + ", ".join(degenerate) + " (constant delta-v or "
                  "reward, or too few episodes); drawn as points with a rug in the margins.")
+    from matplotlib.ticker import EngFormatter
+
+    ax.yaxis.set_major_formatter(EngFormatter(sep=""))
+    ax.set_xlim(left=0)
     ax.set_xlabel("episode Δv (m/s)")
-    ax.set_ylabel("episode reward (evaluation coefficients, dimensionless)")
+    ax.set_ylabel("episode reward (evaluation coefficients, dimensionless; k = 1e3, M = 1e6)")
     ax.legend(handles=handles, loc="best", fontsize=9, frameon=True)
-    axx.set_ylabel("density")
-    axy.set_xlabel("density")
+    axx.set_ylabel("density\n(peak = 1)")
+    axy.set_xlabel("density\n(peak = 1)")
     axx.tick_params(labelbottom=False)
     axy.tick_params(labelleft=False)
+    axx.set_ylim(0, 1.1)
+    axy.set_xlim(0, 1.1)
     axx.set_yticks([])
     axy.set_xticks([])
     axx.set_title("Episode reward vs delta-v: joint KDE per controller (marginals on the edges)")
@@ -534,6 +571,7 @@ def trajectories(ctx: FigureContext) -> list[Path]:
     ax1.plot_wireframe(re * np.cos(u) * np.sin(v), re * np.sin(u) * np.sin(v), re * np.cos(v),
                        color="0.7", lw=0.4)
     eci_pts = [np.zeros(3)]
+    ring_r = None
     rtn_pts = [np.zeros(3)]
     for key in keys:
         df = data[key]
@@ -552,9 +590,18 @@ def trajectories(ctx: FigureContext) -> list[Path]:
                         s=40 if hit else 14)
             eci_pts.append(r)
             rtn_pts.append(o)
+            ax1.scatter(*r[0], color="black", s=14, depthshade=False)
+            ring_r = float(np.linalg.norm(r[0]))
     eci = np.vstack(eci_pts)
-    ax1.scatter(*eci[1], color="black", s=20)
+    if ring_r is not None:  # the orbit ring through the first sample, for context
+        th = np.linspace(0, 2 * np.pi, 361)
+        ax1.plot(ring_r * np.cos(th), ring_r * np.sin(th), 0 * th, color="0.55", lw=0.7,
+                 ls=(0, (4, 3)))
+        eci = np.vstack([eci, [[ring_r, ring_r, ring_r * 0.3], [-ring_r, -ring_r, -ring_r * 0.3]]])
     _set_equal_3d(ax1, eci)
+    ax1.view_init(elev=28, azim=-60)
+    ax1.set_box_aspect((1, 1, 1), zoom=0.85)
+    ax2.set_box_aspect((1, 1, 1), zoom=0.85)
     ax1.set_xlabel("x (km)")
     ax1.set_ylabel("y (km)")
     ax1.set_zlabel("z (km)")
@@ -568,7 +615,8 @@ def trajectories(ctx: FigureContext) -> list[Path]:
     handles = [Line2D([], [], color=color(k), lw=2, label=display_name(k)) for k in keys]
     handles += [Line2D([], [], color="0.3", ls=styles[i % len(styles)], label=f"episode {e}")
                 for i, e in enumerate(eps)]
-    handles += [Line2D([], [], color="black", marker="P", ls="", label="nominal slot / start"),
+    handles += [Line2D([], [], color="0.55", ls=(0, (4, 3)), label="orbit ring (ECI)"),
+                Line2D([], [], color="black", marker="P", ls="", label="nominal slot / start"),
                 Line2D([], [], color=HIT_COLOR, marker="x", ls="", label="collision (end)"),
                 Line2D([], [], color="0.3", marker="o", ls="", markersize=4,
                        label="episode end (no collision)")]
@@ -797,14 +845,15 @@ def dv_vs_bound(ctx: FigureContext) -> list[Path]:
     skipped = df[~ok].groupby("controller").size()
     pos = df[ok].assign(result=np.where(df.loc[ok, "success"].astype(bool), "no collision",
                                         "collision"))
+    pos = pos.rename(columns={"name": "Controller", "result": "Episode outcome"})
     fig, ax = plt.subplots(figsize=(9.5, 7))
     if pos.empty:
         _placeholder(ax, "no episode with positive Δv and positive bound")
     else:
         names = [display_name(k) for k in keys if k in set(pos["controller"])]
-        sns.scatterplot(data=pos, x="dv_bound_mps", y="delta_v_mps", hue="name",
+        sns.scatterplot(data=pos, x="dv_bound_mps", y="delta_v_mps", hue="Controller",
                         hue_order=names, palette={display_name(k): color(k) for k in keys},
-                        style="result", style_order=["no collision", "collision"],
+                        style="Episode outcome", style_order=["no collision", "collision"],
                         markers={"no collision": "o", "collision": "X"}, s=28, alpha=0.75,
                         ax=ax, edgecolor="none")
         ax.set_xscale("log")
@@ -888,7 +937,9 @@ def training_curves(ctx: FigureContext) -> list[Path]:
                 ax.text(start + 0.01 * max(xmax, 1), 0.98, s.name, transform=ax.get_xaxis_transform(),
                         ha="left", va="top", fontsize=8.5, color="0.3")
             ax.set_xlim(0, xmax * 1.01 if xmax > 0 else None)
-            ax.ticklabel_format(axis="x", style="sci", scilimits=(3, 3))
+            from matplotlib.ticker import EngFormatter
+
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))
             ax.legend(loc="lower right", fontsize=8.5)
     fig.suptitle("Training curves with the curriculum stages (" + ", ".join(
         f"{s.name} {s.steps:,}" for s in stages) + " steps)", fontsize=13)

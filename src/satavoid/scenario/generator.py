@@ -144,8 +144,11 @@ class ScenarioGenerator:
         p = self.params
         sc = p.scenario
         ctrl_s = p.physics.control_interval_s
-        base = datetime.fromisoformat(sc.epoch_utc)
-        epoch = base + timedelta(seconds=int(rng.uniform(0, sc.epoch_spread_days * 86400.0)))
+        if sc.source == "tle":
+            epoch = self.tle_catalog.epoch(rng)
+        else:
+            base = datetime.fromisoformat(sc.epoch_utc)
+            epoch = base + timedelta(seconds=int(rng.uniform(0, sc.epoch_spread_days * 86400.0)))
         epoch_isot = epoch.strftime("%Y-%m-%dT%H:%M:%S")
         table = ephemeris_table(epoch_isot, episode_duration_s(p) + ctrl_s,
                                 p.physics.ephemeris_grid_s, p.physics.ephemeris)
@@ -155,9 +158,16 @@ class ScenarioGenerator:
         r_eff = sc.sat_radius_m + radius + sc.margin_m
 
         # agent: a GEO slot (synthetic) or a real GEO object (TLE)
+        n_total = int(rng.integers(sc.n_debris[0], sc.n_debris[1] + 1))
+        n_threats = 0
+        if rng.random() < prob:
+            n_threats = int(rng.integers(sc.collision.n_threats[0], sc.collision.n_threats[1] + 1))
+        n_threats = min(n_threats, n_total)
+
         norad = np.zeros(0, dtype=np.int64)
         if sc.source == "tle":
-            r0, v0, lon, bg_r, bg_v, norad = self.tle_catalog.draw(rng, epoch)
+            r0, v0, lon, bg_r, bg_v, norad = self.tle_catalog.draw(rng, epoch,
+                                                                   n_total - n_threats)
         else:
             lon = rng.uniform(*sc.slot_longitude_deg)
             theta = math.radians(lon + gmst_deg(epoch))
@@ -168,12 +178,6 @@ class ScenarioGenerator:
                                 math.cos(theta) * math.cos(inc), math.sin(inc)])
             bg_r = np.zeros((0, 3))
             bg_v = np.zeros((0, 3))
-
-        n_total = int(rng.integers(sc.n_debris[0], sc.n_debris[1] + 1))
-        n_threats = 0
-        if rng.random() < prob:
-            n_threats = int(rng.integers(sc.collision.n_threats[0], sc.collision.n_threats[1] + 1))
-        n_threats = min(n_threats, n_total)
 
         # threats, built backwards from their encounter
         th_r, th_v, tca, miss, speed = [], [], [], [], []

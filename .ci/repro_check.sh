@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Runs the small-profile DAG twice from scratch (fresh clones, no run cache) and checks that
+# metrics.json, the blueprints and the telemetry contents are identical, and that
+# `dvc status` is clean afterwards (dvc.yaml and the code agree).
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+snapshot=$(cd "$root/.." && pwd)/shared/data/celestrak-2024-12-03
+for run in a b; do
+  echo "-- smoke run $run"
+  git clone -q "$root" "$work/$run"
+  cd "$work/$run"
+  ln -s "$root/.venv" .venv
+  export PATH="$work/$run/.venv/bin:$PATH"
+  python pipeline/apply_profile.py params-smoke.yaml --set "tle.snapshot_dir=$snapshot"
+  export MLFLOW_TRACKING_URI="sqlite:///$work/$run/mlflow.db"
+  t0=$(date +%s)
+  dvc repro --force --no-run-cache
+  echo "   run $run: dvc repro took $(( $(date +%s) - t0 )) s"
+  status=$(dvc status --quiet 2>&1 || true)
+  dvc status
+  if ! dvc status --quiet; then echo "FAIL: dvc status not clean after repro"; exit 1; fi
+  cd "$root"
+done
+python "$root/.ci/compare_runs.py" "$work/a" "$work/b"

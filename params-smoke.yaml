@@ -1,0 +1,35 @@
+# Small profile: the whole DAG in a few minutes (CI, first-time users).
+# Apply onto params.yaml with `python pipeline/apply_profile.py params-smoke.yaml`
+# (deep merge, validated), or pass single keys with `dvc exp run -S key=value`.
+tle:
+  offline: true
+scenario:
+  n_debris: [5, 15]
+  train: {seed: 1001, episodes: 16}
+  validation: {seed: 2002, episodes: 8}
+  eval: {seed: 3003, episodes: 24}
+env:
+  max_steps: 60
+training:
+  eval_every_steps: 1024
+  validation_episodes: 4
+  curriculum:
+    - {name: basic, steps: 1024, collision_probability: 0.4, debris_radius_m: 25.0}
+    - {name: intermediate, steps: 1024, collision_probability: 0.6, debris_radius_m: 50.0}
+    - {name: advanced, steps: 1024, collision_probability: 1.0, debris_radius_m: 100.0}
+  ppo:
+    total_timesteps: 3072
+    n_envs: 4
+    n_steps: 128
+    batch_size: 64
+    n_epochs: 2
+  dqn:
+    total_timesteps: 3072
+    n_envs: 4
+    learning_starts: 256
+    buffer_size: 5000
+    batch_size: 64
+    target_update_interval: 500
+evaluation:
+  batch_size: 24
+  row_group_rows: 5000
