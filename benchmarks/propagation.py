@@ -231,7 +231,7 @@ def main(argv=None):
     ap.add_argument("--ref-span", type=float, default=1800.0, help="simulated s per repeat")
     ap.add_argument("--repeats", type=int, default=5, help="repeats of ours")
     ap.add_argument("--ref-repeats", type=int, default=3, help="repeats of the reference")
-    ap.add_argument("--max-equal-span-days", type=float, default=30.0)
+    ap.add_argument("--max-equal-span-days", type=float, default=10.0)
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
 
@@ -281,7 +281,8 @@ def main(argv=None):
     err_ours_own_h = max_err(r_ours_h, own_model_reference(r0, v0, h))
 
     # accuracy at equal wall time: the span ours covers in the reference's wall time
-    eq_span = min(rate_ours * wall_ref, args.max_equal_span_days * 86400.0)
+    eq_span_uncapped = rate_ours * wall_ref
+    eq_span = min(eq_span_uncapped, args.max_equal_span_days * 86400.0)
     eq_span = float(np.floor(eq_span / 10.0) * 10.0)
     r_ours_eq, _, wall_ours_eq, _ = run_ours(r0, v0, eq_span)
     truth_eq = truth(r0, v0, eq_span, astropy_splines(eq_span))
@@ -302,7 +303,11 @@ def main(argv=None):
             f"{err_ours_own_h[0]:.2e}",
             f"{err_ref_own_h[0]:.1f}",
         ),
-        (f"span in {wall_ref:.1f} s wall", f"{eq_span / 86400:.1f} d", f"{h:.0f} s"),
+        (
+            f"span in {wall_ref:.1f} s wall (ours capped)",
+            f"{eq_span / 86400:.1f} d (of {eq_span_uncapped / 86400:.1f} d)",
+            f"{h:.0f} s",
+        ),
         ("wall s used for that span", f"{wall_ours_eq:.2f}", f"{wall_ref:.2f}"),
         ("max error at that span (m)", f"{err_ours_eq[0]:.2e}", f"{err_ref_h[0]:.1f}"),
         (f"max error at {args.ours_span:.0f} s (m)", f"{err_ours_day[0]:.2e}", "-"),
@@ -354,6 +359,7 @@ def main(argv=None):
             "ours_vs_own_model_at_common_horizon_m": err_ours_own_h[0],
             "reference_vs_own_model_at_common_horizon_m": err_ref_own_h[0],
             "equal_wall_time_s": wall_ref,
+            "ours_span_in_equal_wall_time_uncapped_s": eq_span_uncapped,
             "ours_span_in_equal_wall_time_s": eq_span,
             "ours_wall_for_that_span_s": wall_ours_eq,
             "ours_at_equal_wall_time_span_m": err_ours_eq[0],

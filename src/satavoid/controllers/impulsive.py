@@ -107,7 +107,8 @@ class ImpulsiveController(Controller):
     def reset(self, core, slots) -> None:
         self._ensure(core.B)
         slots = np.atleast_1d(np.asarray(slots, dtype=np.int64))
-        pass
+        self._left[slots] = 0
+        self._held[slots] = 0.0
 
     def act(self, core) -> np.ndarray:
         self._ensure(core.B)

@@ -219,7 +219,7 @@ class OptimalController(Controller):
         tca = np.array([r[2] for r in rows])
         return linearise(self.params, core.agent_r[s], core.agent_v[s], core.debris_r[s, j],
                          core.debris_v[s, j], core.t[s], tca, core.tables[s],
-                         held_steps=tuple(range(k_max)))
+                         impulse_steps=(), held_steps=tuple(range(k_max)))
 
     def _solve(self, lin, rows, d_req: dict[int, float]):
         """Per slot: (direction, schedule), with M for the schedule as flown (fixed point)."""

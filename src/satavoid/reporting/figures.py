@@ -190,7 +190,8 @@ def save(fig: plt.Figure, out_dir: Path, name: str, dpi: int) -> list[Path]:
         path = out_dir / f"{name}.{ext}"
         tmp = out_dir / f".{name}.{ext}.tmp"
         meta = {"Date": None} if ext == "svg" else None
-        fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches="tight", metadata=meta)
+        fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches="tight", pad_inches=0.25,
+                    metadata=meta)
         os.replace(tmp, path)
         paths.append(path)
     plt.close(fig)
@@ -319,6 +320,7 @@ def cumulative_dv(ctx: FigureContext) -> list[Path]:
     ax1.set_title("Mean cumulative Δv over time\n(ended episodes hold their final value)")
 
     keys = ctx.episode_controllers()
+    ylabel = "Δv at episode end (m/s)"
     if keys:
         df = ctx.episodes.assign(name=ctx.episodes["controller"].astype(str).map(display_name))
         names = [display_name(k) for k in keys]
@@ -334,7 +336,7 @@ def cumulative_dv(ctx: FigureContext) -> list[Path]:
             if top / max(float(pos.min()), 1e-12) > 100:
                 ax2.set_yscale("symlog", linthresh=max(float(pos.quantile(0.05)), 1e-3),
                                linscale=0.5)
-                ax2.set_ylabel("Δv at episode end (m/s, symmetric log)")
+                ylabel = "Δv at episode end (m/s, symmetric log)"
         ax2.set_ylim(0, top * 1.6 if top > 0 else 1.0)
         ax2.tick_params(axis="x", rotation=25)
         ax2.legend(handles=[Patch(facecolor="0.6", alpha=0.55,
@@ -344,8 +346,7 @@ def cumulative_dv(ctx: FigureContext) -> list[Path]:
     else:
         _placeholder(ax2, "no episodes")
     ax2.set_xlabel("controller")
-    if not ax2.get_ylabel() or ax2.get_ylabel() == "delta_v_mps":
-        ax2.set_ylabel("Δv at episode end (m/s)")
+    ax2.set_ylabel(ylabel)
     ax2.set_title("Distribution of total Δv per episode")
     fig.suptitle("Cumulative delta-v", fontsize=14)
     fig.tight_layout()
@@ -505,9 +506,10 @@ def reward_dv_kde(ctx: FigureContext) -> list[Path]:
     from matplotlib.ticker import EngFormatter
 
     ax.yaxis.set_major_formatter(EngFormatter(sep=""))
-    ax.set_xlim(left=0)
+    xmax = float(ctx.episodes["delta_v_mps"].max())
+    ax.set_xlim(left=-0.02 * xmax if xmax > 0 else -1.0)
     ax.set_xlabel("episode Δv (m/s)")
-    ax.set_ylabel("episode reward (evaluation coefficients, dimensionless; k = 1e3, M = 1e6)")
+    ax.set_ylabel("episode reward (evaluation coefficients)")
     ax.legend(handles=handles, loc="best", fontsize=9, frameon=True)
     axx.set_ylabel("density\n(peak = 1)")
     axy.set_xlabel("density\n(peak = 1)")
@@ -567,7 +569,7 @@ def trajectories(ctx: FigureContext) -> list[Path]:
     outcome = ctx.episodes.set_index(["controller", "episode"])["outcome"]
     # the Earth, for scale
     u, v = np.mgrid[0:2 * np.pi:24j, 0:np.pi:12j]
-    re = 6378.137
+    re = 6.378137  # 10^3 km
     ax1.plot_wireframe(re * np.cos(u) * np.sin(v), re * np.sin(u) * np.sin(v), re * np.cos(v),
                        color="0.7", lw=0.4)
     eci_pts = [np.zeros(3)]
@@ -580,10 +582,10 @@ def trajectories(ctx: FigureContext) -> list[Path]:
             if g.empty:
                 continue
             ls = styles[i % len(styles)]
-            r = g[["r_x_m", "r_y_m", "r_z_m"]].to_numpy() / 1000
+            r = g[["r_x_m", "r_y_m", "r_z_m"]].to_numpy() / 1e6
             o = g[["offset_t_m", "offset_r_m", "offset_n_m"]].to_numpy() / 1000
             o = np.vstack([np.zeros(3), o])
-            ax1.plot(r[:, 0], r[:, 1], r[:, 2], color=color(key), ls=ls, lw=1.6)
+            ax1.plot(r[:, 0], r[:, 1], r[:, 2], color=color(key), ls=ls, lw=2.5)
             ax2.plot(o[:, 0], o[:, 1], o[:, 2], color=color(key), ls=ls, lw=1.6)
             hit = outcome.get((key, ep)) == "collision"
             ax2.scatter(*o[-1], color=HIT_COLOR if hit else color(key), marker="x" if hit else "o",
@@ -602,9 +604,13 @@ def trajectories(ctx: FigureContext) -> list[Path]:
     ax1.view_init(elev=28, azim=-60)
     ax1.set_box_aspect((1, 1, 1), zoom=0.85)
     ax2.set_box_aspect((1, 1, 1), zoom=0.85)
-    ax1.set_xlabel("x (km)")
-    ax1.set_ylabel("y (km)")
-    ax1.set_zlabel("z (km)")
+    from matplotlib.ticker import MaxNLocator
+
+    for axis in (ax1.xaxis, ax1.yaxis, ax1.zaxis, ax2.xaxis, ax2.yaxis, ax2.zaxis):
+        axis.set_major_locator(MaxNLocator(5))
+    ax1.set_xlabel("x (10³ km)")
+    ax1.set_ylabel("y (10³ km)")
+    ax1.set_zlabel("z (10³ km)")
     ax1.set_title("Inertial frame (ECI), with the Earth for scale")
     ax2.scatter(0, 0, 0, color="black", marker="P", s=60)
     _set_equal_3d(ax2, np.vstack(rtn_pts))
@@ -624,6 +630,8 @@ def trajectories(ctx: FigureContext) -> list[Path]:
                bbox_to_anchor=(0.5, -0.04))
     fig.suptitle(f"Sample agent trajectories ({len(eps)} evaluation episodes, same scenarios "
                  "for every controller)", fontsize=13)
+    fig.subplots_adjust(left=0.0, right=0.9, wspace=0.1)
+    ax2.zaxis.labelpad = 4
     return save(fig, ctx.out_dir, "trajectories", ctx.dpi)
 
 
@@ -722,7 +730,7 @@ def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind
     dp = debris - a_ca
     lo, hi = max(0, i - 8), min(len(g), i + 9)
     excursion = float(np.linalg.norm(ap[lo:hi + 1], axis=1).max()) if hi > lo else 0.0
-    half = max(4.0 * d_ca, 1.3 * excursion, 5.0 * ctx.r_eff)
+    half = max(3.0 * d_ca, 1.3 * excursion, 2.5 * ctx.r_eff)
     km = half >= 2000.0
     sc = 1e-3 if km else 1.0
     unit = "km" if km else "m"
@@ -738,28 +746,33 @@ def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind
                       ) if len(dp) > 1 else dp
     dense_a = np.vstack([ap[j] + seg * (ap[j + 1] - ap[j]) for j in range(len(ap) - 1)])
 
-    fig = plt.figure(figsize=(15, 6.5))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
-    ax2 = fig.add_subplot(1, 2, 2)
+    fig = plt.figure(figsize=(16, 8))
+    gs = fig.add_gridspec(2, 2, width_ratios=(1.1, 1), height_ratios=(3, 1.25), hspace=0.1,
+                          wspace=0.12)
+    ax = fig.add_subplot(gs[:, 0], projection="3d")
+    ax2 = fig.add_subplot(gs[0, 1])
+    ax3 = fig.add_subplot(gs[1, 1], sharex=ax2)
     A = clip(dense_a)
     D = clip(dense)
-    ax.plot(A[:, 1], A[:, 0], A[:, 2], color=AGENT_COLOR, lw=2.2,
+    ax.plot(A[:, 1], A[:, 0], A[:, 2], color=AGENT_COLOR, lw=2.4,
             label="agent trajectory (relative to its no-thrust orbit)")
-    ax.plot(D[:, 1], D[:, 0], D[:, 2], color=DEBRIS_COLOR, lw=2.2, label="nearest debris path")
+    ax.plot(D[:, 1], D[:, 0], D[:, 2], color=DEBRIS_COLOR, lw=2.4, label="nearest debris path")
     slot = -a_ca
     if np.all(np.abs(slot) <= half):
         s_ = slot * sc
-        ax.scatter(s_[1], s_[0], s_[2], color="black", marker="P", s=60,
-                   label="no-thrust orbit (nominal slot) at TCA")
-    # thrust arrows, at the state before each thrusting step
+        ax.scatter(s_[1], s_[0], s_[2], color="black", marker="P", s=60, depthshade=False,
+                   label="agent's no-thrust orbit (nominal slot) at that time")
+    # thrust arrows (at most 10), at the state before each thrusting step
     mag = np.linalg.norm(act, axis=1)
     idx = [j for j in range(lo, hi) if mag[j] > 1e-6 and np.all(np.abs(ap[j]) <= half)]
+    if len(idx) > 10:
+        idx = [idx[int(round(q))] for q in np.linspace(0, len(idx) - 1, 10)]
     if idx:
         base = ap[idx] * sc
         vec = thrust[idx] / np.maximum(np.linalg.norm(thrust[idx], axis=1, keepdims=True), 1e-12)
-        vec = vec * np.minimum(mag[idx], 1.0)[:, None] * 0.3 * half * sc
+        vec = vec * np.minimum(mag[idx], 1.0)[:, None] * 0.18 * half * sc
         ax.quiver(base[:, 1], base[:, 0], base[:, 2], vec[:, 1], vec[:, 0], vec[:, 2],
-                  color=THRUST_COLOR, lw=1.6, arrow_length_ratio=0.25,
+                  color=THRUST_COLOR, lw=1.8, arrow_length_ratio=0.3,
                   label="thrust vector (length ∝ |action|)")
     ax.scatter(0, 0, 0, color=AGENT_COLOR, s=70, edgecolor="black", depthshade=False,
                label="agent at closest approach", zorder=5)
@@ -767,60 +780,67 @@ def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind
     ax.scatter(dc[1], dc[0], dc[2], color=DEBRIS_COLOR, s=70, edgecolor="black",
                depthshade=False, label="debris at closest approach", zorder=5)
     ax.plot([0, dc[1]], [0, dc[0]], [0, dc[2]], color="0.3", ls=":", lw=1)
+    m = dc / 2
     if kind == "collision":
-        m = dc / 2
-        ax.scatter(m[1], m[0], m[2], color=HIT_COLOR, marker="X", s=160, depthshade=False,
+        ax.scatter(m[1], m[0], m[2], color=HIT_COLOR, marker="X", s=170, depthshade=False,
                    label=f"collision point (d = {d_ca:,.1f} m < r_eff)", zorder=6)
     else:
-        m = dc / 2
-        ax.scatter(m[1], m[0], m[2], color="#7b3294", marker="*", s=140, depthshade=False,
+        ax.scatter(m[1], m[0], m[2], color="#7b3294", marker="*", s=150, depthshade=False,
                    label=f"closest approach (d = {_fmt_m(d_ca)})", zorder=6)
     if ctx.r_eff * 25 > half:  # the r_eff sphere is visible at this scale
         u, w = np.mgrid[0:2 * np.pi:20j, 0:np.pi:10j]
         rs = ctx.r_eff * sc
         ax.plot_wireframe(rs * np.cos(u) * np.sin(w), rs * np.sin(u) * np.sin(w),
-                          rs * np.cos(w), color=HIT_COLOR, lw=0.4, alpha=0.5)
+                          rs * np.cos(w), color=HIT_COLOR, lw=0.4, alpha=0.5,
+                          label=f"r_eff = {ctx.r_eff:,.0f} m around the agent")
     lim = half * sc
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_zlim(-lim, lim)
-    ax.set_box_aspect((1, 1, 1))
+    ax.set_box_aspect((1, 1, 1), zoom=0.9)
     ax.set_xlabel(f"along-track T ({unit})")
     ax.set_ylabel(f"radial R ({unit})")
     ax.set_zlabel(f"cross-track N ({unit})")
-    ax.set_title("Local frame: co-moving with the nominal slot (RTN axes),\n"
-                 "origin at the agent's position at closest approach", fontsize=10)
-    ax.legend(loc="upper left", fontsize=8, bbox_to_anchor=(-0.12, 1.0))
+    ax.set_title("Local frame co-moving with the nominal slot (RTN axes),\n"
+                 "origin at the agent's position at closest approach", fontsize=10.5)
+    ax.legend(loc="upper center", fontsize=8.5, bbox_to_anchor=(0.5, 0.02), ncol=2,
+              frameon=True)
 
-    # right: separation and thrust over time
+    # right: separation (top) and thrust (bottom) over time
     t = g["t_s"].to_numpy(float)
+    t_prev = np.concatenate([[t[0] - ctx.dt], t[:-1]])
     sep = np.linalg.norm(deb - r, axis=1)
-    floor = 0.3 * min(ctx.r_eff, max(float(np.min(g["d_min_m"])), 1e-3))
+    dmin = g["d_min_m"].to_numpy(float)
+    floor = 0.3 * min(ctx.r_eff, max(float(np.min(dmin)), 1e-3))
     zone = _danger_zone(ax2, ctx.r_eff, ctx.d_safe, floor)
-    ax2.plot(t, np.clip(sep, floor, None), color=DEBRIS_COLOR, lw=2,
-             label="distance to nearest debris (samples)")
-    ax2.scatter(t, np.clip(g["d_min_m"], floor, None), color="0.25", s=8, zorder=3,
-                label="closest approach within each step")
-    ax2.axvline(t_ca, color="#7b3294", lw=1, ls="-.", label=f"closest approach, t = {t_ca:.0f} s")
+    ax2.plot(t, np.clip(sep, floor, None), color=DEBRIS_COLOR, lw=2, marker="o", markersize=3,
+             label="distance to nearest debris (end of each step)")
+    ax2.step(np.concatenate([t_prev[:1], t]), np.clip(np.concatenate([dmin[:1], dmin]), floor,
+                                                      None),
+             where="pre", color="0.25", lw=1.1, label="closest approach within each step")
+    for a_ in (ax2, ax3):
+        a_.axvline(t_ca, color="#7b3294", lw=1.2, ls="-.")
     ax2.set_yscale("log")
     ax2.set_ylim(floor, None)
-    ax2.set_xlabel("time since episode start (s)")
     ax2.set_ylabel("distance (m, log)")
-    axt = ax2.twinx()
-    axt.step(t, mag, where="pre", color=THRUST_COLOR, lw=1.2, alpha=0.9)
-    axt.fill_between(t, mag, step="pre", color=THRUST_COLOR, alpha=0.15)
-    axt.set_ylim(0, max(1.8, float(mag.max()) * 1.8 if len(mag) else 1.8))
-    axt.set_ylabel("thrust command |action| (a / a_max per axis)", color=THRUST_COLOR)
-    axt.grid(False)
+    ax2.tick_params(labelbottom=False)
     h2, _ = ax2.get_legend_handles_labels()
-    ax2.legend(handles=h2 + [Line2D([], [], color=THRUST_COLOR, lw=1.5,
-                                    label="thrust command (right axis)"), *zone],
-               loc="upper right", fontsize=8)
+    ax2.legend(handles=h2 + [Line2D([], [], color="#7b3294", lw=1.2, ls="-.",
+                                    label=f"closest approach, t = {t_ca:,.0f} s"), *zone],
+               loc="upper right", fontsize=8.5)
     ax2.set_title("Separation and thrust over the episode")
+    ax3.step(t, mag, where="pre", color=THRUST_COLOR, lw=1.3, label="|action| per step")
+    ax3.fill_between(t, mag, step="pre", color=THRUST_COLOR, alpha=0.25)
+    ax3.set_ylim(0, max(1.05, float(mag.max()) * 1.15 if len(mag) else 1.05))
+    ax3.set_ylabel("thrust |action|\n(1 = a_max per axis)")
+    if not np.any(mag > 0):
+        ax3.text(0.5, 0.5, "no thrust: the controller coasts", transform=ax3.transAxes,
+                 ha="center", va="center", color="0.35")
+    ax3.set_xlabel("time since episode start (s)")
+    ax3.legend(loc="upper right", fontsize=8.5)
     fig.suptitle(f"{title}: {display_name(key)}, episode {ep}, outcome {row['outcome']}, "
                  f"closest approach {_fmt_m(d_ca)}, Δv {row['delta_v_mps']:,.2f} m/s",
-                 fontsize=13)
-    fig.subplots_adjust(wspace=0.25)
+                 fontsize=13, y=0.97)
     return save(fig, ctx.out_dir, name, ctx.dpi)
 
 

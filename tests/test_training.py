@@ -1,0 +1,257 @@
+"""Training stages (src/satavoid/training/): determinism, curriculum, resume, DQN wrapper,
+MLflow tracking and the models/<algo>/ contract, on tiny budgets (CPU, well under 2 min)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+
+import mlflow
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.callbacks import BaseCallback
+
+from satavoid.config import parse_params
+from satavoid.controllers.learned import dqn_action_table
+from satavoid.env.vec_env import SatAvoidVecEnv
+from satavoid.training import common, dqn, ppo
+
+STAGES = [
+    {"name": "a", "steps": 300, "collision_probability": 0.3, "debris_radius_m": 25.0},
+    {"name": "b", "steps": 400, "collision_probability": 0.6, "debris_radius_m": 50.0},
+    {"name": "c", "steps": 200, "collision_probability": 1.0, "debris_radius_m": 100.0},
+]  # sums to 900 < 1024: the last stage runs on to the end
+
+
+def tiny_params(workspace, **training):
+    tr = {
+        "curriculum": STAGES,
+        "eval_every_steps": 256,
+        "validation_episodes": 4,
+        "checkpoint_every_steps": 256,
+        "ppo": {"total_timesteps": 1024, "n_envs": 2, "n_steps": 64, "batch_size": 32,
+                "n_epochs": 2, "net_arch": [32, 32]},
+        "dqn": {"total_timesteps": 1024, "n_envs": 2, "buffer_size": 2000,
+                "learning_starts": 200, "batch_size": 32, "target_update_interval": 100,
+                "log_every_steps": 200, "net_arch": [32, 32]},
+    }
+    tr.update(training)
+    return parse_params({
+        "env": {"max_steps": 30, "obs_debris": 4},
+        "scenario": {"max_debris": 4, "n_debris": [2, 4]},
+        "training": tr,
+        "tracking": {"tracking_uri": f"sqlite:///{workspace}/mlflow.db"},
+    })
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    d = tmp_path_factory.mktemp("training")
+    old = os.getcwd()
+    os.chdir(d)  # MLflow's default artifact root is relative to the working directory
+    yield d
+    os.chdir(old)
+
+
+@pytest.fixture(scope="module")
+def params(workspace):
+    return tiny_params(workspace)
+
+
+def run(mod, params, workspace, tag, **kw):
+    return mod.train(params, out_dir=workspace / tag / "out", work_dir=workspace / tag / "work",
+                     verbose=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def ppo_ref(params, workspace):
+    return run(ppo, params, workspace, "ppo_ref")
+
+
+@pytest.fixture(scope="module")
+def dqn_ref(params, workspace):
+    return run(dqn, params, workspace, "dqn_ref")
+
+
+def weights(model) -> dict[str, torch.Tensor]:
+    return {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
+
+
+def assert_same_weights(a, b) -> None:
+    wa, wb = weights(a), weights(b)
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        assert torch.equal(wa[k], wb[k]), k
+
+
+def same_rows(a: list[dict], b: list[dict]) -> bool:
+    def norm(rows):
+        return [{k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
+                 for k, v in r.items()} for r in rows]
+    return norm(a) == norm(b)
+
+
+class Interrupt(BaseCallback):
+    def __init__(self, at: int):
+        super().__init__()
+        self.at = at
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.at:
+            raise KeyboardInterrupt
+        return True
+
+
+# --------------------------------------------------------------------------- determinism
+def test_ppo_same_params_same_weights(ppo_ref, params, workspace):
+    again = run(ppo, params, workspace, "ppo_again")
+    assert_same_weights(ppo_ref.model, again.model)
+    assert same_rows(ppo_ref.progress, again.progress)
+    assert same_rows(ppo_ref.validation, again.validation)
+    assert ppo_ref.timesteps == 1024
+    assert [r["timesteps"] for r in ppo_ref.validation] == [256, 512, 768, 1024]
+
+
+def test_ppo_model_files_hold_the_trained_weights(ppo_ref):
+    out = ppo_ref.out_dir
+    final = ppo.load_model(out / "final.zip")
+    assert_same_weights(final, ppo_ref.model)
+    sel = json.loads((out / "selected.json").read_text())
+    assert sel["checkpoint"] == "best"
+    best = max(ppo_ref.validation, key=lambda r: (r["success_rate"], -r["avg_delta_v_mps"]))
+    assert sel["timesteps"] == best["timesteps"] == sel["best"]["timesteps"]
+    assert sel["final"]["timesteps"] == 1024
+    assert_same_weights(ppo.load_model(out / "model.zip"), ppo.load_model(out / "best.zip"))
+
+
+def test_outputs_follow_the_contract(ppo_ref):
+    out = ppo_ref.out_dir
+    with open(out / "progress.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == list(common.PROGRESS_COLUMNS)
+    assert len(rows) == 1024 // 128  # one row per rollout (n_steps 64 x 2 envs)
+    with open(out / "validation.csv") as fh:
+        vrows = list(csv.DictReader(fh))
+    assert list(vrows[0]) == list(common.VALIDATION_COLUMNS)
+    assert [int(r["timesteps"]) for r in vrows] == [256, 512, 768, 1024]
+    assert all(0.0 <= float(r["success_rate"]) <= 1.0 for r in vrows)
+    assert not list(out.glob(".*tmp*"))
+    assert not (out.parent / "work").exists()  # a completed run clears its checkpoints
+
+
+# --------------------------------------------------------------------------- curriculum
+def test_curriculum_switches_at_step_counts(ppo_ref):
+    assert ppo_ref.curriculum_switches == [
+        {"timesteps": 0, "index": 0, "name": "a"},
+        {"timesteps": 300, "index": 1, "name": "b"},
+        {"timesteps": 700, "index": 2, "name": "c"},
+    ]
+    stage = ppo_ref.env.stage
+    assert (stage.name, stage.collision_probability, stage.debris_radius_m) == ("c", 1.0, 100.0)
+    # every progress row carries the stage in force at its step count
+    cur = common.Curriculum(parse_params({"training": {"curriculum": STAGES}}).training.curriculum)
+    assert [r["stage"] for r in ppo_ref.progress] == [
+        cur.phase_at(r["timesteps"]).name for r in ppo_ref.progress]
+    # the episodes drawn carry their stage: the env's current ones are from the last stage
+    assert {bp.stage for bp in ppo_ref.env.core.blueprints} <= {"b", "c"}
+
+
+def test_curriculum_schedule_edges():
+    stages = parse_params({"training": {"curriculum": STAGES}}).training.curriculum
+    cur = common.Curriculum(stages)
+    assert [cur.index_at(t) for t in (0, 299, 300, 699, 700, 899, 900, 10**7)] == [
+        0, 0, 1, 1, 2, 2, 2, 2]
+    assert cur.phases[-1].end is None
+    none = common.Curriculum(())
+    assert none.index_at(12345) == 0 and none.phases[0].stage is None
+
+
+# --------------------------------------------------------------------------- resume
+def test_ppo_resume_after_interrupt_reproduces_the_run(ppo_ref, params, workspace):
+    out = workspace / "ppo_resume" / "out"
+    work = workspace / "ppo_resume" / "work"
+    with pytest.raises(KeyboardInterrupt):
+        run(ppo, params, workspace, "ppo_resume", callbacks=[Interrupt(600)])
+    assert not (out / "model.zip").exists()  # never a partial (or stale) model
+    assert not (out / "selected.json").exists()
+    latest = json.loads((work / "latest.json").read_text())
+    assert latest["timesteps"] == 512 and latest["params_hash"] == params.hash()
+    assert common.find_checkpoint(work, params, "ppo") is not None
+    other = tiny_params(workspace, eval_every_steps=512)
+    assert common.find_checkpoint(work, other, "ppo") is None  # other params: fresh start
+
+    resumed = run(ppo, params, workspace, "ppo_resume")
+    assert resumed.resumed_from == 512
+    assert (out / "model.zip").exists() and (out / "final.zip").exists()
+    assert not work.exists()
+    assert_same_weights(resumed.model, ppo_ref.model)
+    assert same_rows(resumed.progress, ppo_ref.progress)
+    assert same_rows(resumed.validation, ppo_ref.validation)
+    assert resumed.curriculum_switches == ppo_ref.curriculum_switches
+    # the resumed MLflow run holds the whole series (earlier part re-logged)
+    hist = mlflow.MlflowClient().get_metric_history(resumed.run_id, "val/success_rate")
+    assert sorted(m.step for m in hist) == [256, 512, 768, 1024]
+
+
+# --------------------------------------------------------------------------- DQN
+def test_dqn_wrapper_maps_actions_through_the_table(params):
+    base = SatAvoidVecEnv(params, 2, seed=5)
+    env = dqn.DiscreteActionVecEnv(base, a0=0.5)
+    assert env.action_space.n == 7
+    table = dqn_action_table(0.5)
+    np.testing.assert_array_equal(env.table, table)
+    env.reset()
+    for a in ([0, 1], [2, 3], [4, 5], [6, 0]):
+        env.step_async(np.array(a))
+        np.testing.assert_array_equal(base._actions, table[a])
+        obs, rew, done, infos = env.step_wait()
+        assert obs.shape == (2,) + base.observation_space.shape and len(infos) == 2
+    assert {tuple(r) for r in table} == {
+        (0, 0, 0), (0.5, 0, 0), (-0.5, 0, 0), (0, 0.5, 0), (0, -0.5, 0), (0, 0, 0.5),
+        (0, 0, -0.5)}
+
+
+def test_dqn_trains_deterministically_and_resumes(dqn_ref, params, workspace):
+    assert dqn_ref.curriculum_switches[-1] == {"timesteps": 700, "index": 2, "name": "c"}
+    assert [r["timesteps"] for r in dqn_ref.progress] == [200, 400, 600, 800, 1000, 1024]
+    with pytest.raises(KeyboardInterrupt):
+        run(dqn, params, workspace, "dqn_resume", callbacks=[Interrupt(700)])
+    work = workspace / "dqn_resume" / "work"
+    assert (work / json.loads((work / "latest.json").read_text())["dir"]
+            / "replay_observations.npy").exists()
+    resumed = run(dqn, params, workspace, "dqn_resume")
+    assert resumed.resumed_from == 512
+    assert_same_weights(resumed.model, dqn_ref.model)  # q_net and q_net_target
+    assert same_rows(resumed.progress, dqn_ref.progress)
+    assert same_rows(resumed.validation, dqn_ref.validation)
+
+
+# --------------------------------------------------------------------------- MLflow
+def test_mlflow_run_has_tags_metrics_and_artifacts(ppo_ref, params):
+    client = mlflow.MlflowClient(tracking_uri=params.tracking.tracking_uri)
+    r = client.get_run(ppo_ref.run_id)
+    tags = r.data.tags
+    assert tags["stage"] == "train_ppo"
+    assert tags["params_hash"] == params.hash()
+    assert tags["git_commit"] and tags["dvc_experiment"]
+    assert tags["selected_checkpoint"] == "best"
+    assert r.data.params["training.ppo.n_steps"] == "64"
+    for key in ("train/ep_rew_mean", "train/collision_rate", "train/dv_mean_mps",
+                "curriculum/stage_index", "val/success_rate", "val/avg_delta_v_mps",
+                "val/avg_reward", "train/value_loss", "train/policy_gradient_loss",
+                "train/approx_kl", "selected/success_rate"):
+        assert key in r.data.metrics, key
+    steps = [m.step for m in client.get_metric_history(ppo_ref.run_id, "train/ep_rew_mean")]
+    assert steps == [row["timesteps"] for row in ppo_ref.progress
+                     if not math.isnan(row["ep_rew_mean"])]
+    stage_idx = client.get_metric_history(ppo_ref.run_id, "curriculum/stage_index")
+    assert {(m.step, m.value) for m in stage_idx} >= {(0, 0.0), (300, 1.0), (700, 2.0)}
+    arts = {a.path for a in client.list_artifacts(ppo_ref.run_id)}
+    assert {"model", "config", "selected.json", "progress.csv", "validation.csv"} <= arts
+    assert {a.path for a in client.list_artifacts(ppo_ref.run_id, "model")} == {
+        "model/model.zip"}
+    assert {a.path for a in client.list_artifacts(ppo_ref.run_id, "config")} == {
+        "config/params.json", "config/params.yaml"}
