@@ -1,5 +1,6 @@
 import pytest
 import yaml
+from pydantic import ValidationError
 
 from satavoid.config import DEFAULT_PARAMS, ConfigError, Params, load_params, parse_params
 
@@ -41,7 +42,7 @@ def test_cross_field_checks():
 
 def test_params_are_frozen_and_hash_is_stable(tmp_path):
     p = Params()
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         p.physics.j2 = False  # type: ignore[misc]
     f = tmp_path / "params.yaml"
     f.write_text(yaml.safe_dump(p.model_dump(mode="json")))

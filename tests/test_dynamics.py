@@ -378,6 +378,33 @@ def test_segment_min_distance_endpoints_and_stationary():
     np.testing.assert_allclose(s, sexp, atol=1e-12)
 
 
+@pytest.mark.parametrize("dt", [10.0, 60.0, 300.0])
+def test_segment_min_distance_on_curved_paths_finds_the_global_minimum(dt):
+    """A thrusting agent (0.15 m/s^2) at low relative speed bends the relative path, so |p|^2
+    can have several local minima inside a step. The motion p0 + w t + a t^2 / 2 is a cubic
+    (Hermite-exact), and its true minimum comes from the real roots of the cubic p.p'."""
+    rng = np.random.default_rng(int(dt))
+    n = 400
+    a = rng.normal(size=(n, 3))
+    a *= (0.15 / np.linalg.norm(a, axis=1))[:, None]
+    w = rng.normal(size=(n, 3)) * rng.choice([0.3, 1.0, 3.0, 30.0], n)[:, None]
+    tc = rng.uniform(0.0, dt, n)
+    miss = rng.normal(size=(n, 3)) * rng.choice([1.0, 5.0, 20.0, 100.0], n)[:, None] * dt / 10
+    p0 = miss - w * tc[:, None] - 0.5 * a * tc[:, None] ** 2
+    p1 = p0 + w * dt + 0.5 * a * dt**2
+    w1 = w + a * dt
+    d, s = D.segment_min_distance(p0, w, p1, w1, dt)
+    for i in range(n):
+        coeffs = [0.5 * a[i] @ a[i], 1.5 * w[i] @ a[i], p0[i] @ a[i] + w[i] @ w[i], p0[i] @ w[i]]
+        roots = np.roots(coeffs)
+        t = np.concatenate([[0.0, dt], roots.real[(abs(roots.imag) < 1e-9)]])
+        t = t[(t >= 0.0) & (t <= dt)]
+        dist = np.linalg.norm(p0[i] + np.outer(t, w[i]) + 0.5 * np.outer(t**2, a[i]), axis=1)
+        assert d[i] == pytest.approx(dist.min(), abs=1e-6), f"case {i}"
+        p_s = p0[i] + w[i] * s[i] * dt + 0.5 * a[i] * (s[i] * dt) ** 2
+        assert np.linalg.norm(p_s) == pytest.approx(d[i], abs=1e-9)
+
+
 def test_segment_min_distance_on_a_real_crossing_at_geo(day_table):
     """Inclined crosser at ~1 km/s: from the 10 s step's end states only, recover the 20 m miss
     that a fine (0.01 s) propagation of both objects shows."""

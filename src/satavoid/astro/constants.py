@@ -1,4 +1,4 @@
-"""Physical constants, SI units. Values match hapsira/astropy so validation compares like with like."""
+"""Physical constants, SI units; values match hapsira/astropy so validation compares alike."""
 
 MU_EARTH_M3PS2 = 3.986004418e14  # GM of the Earth
 R_EARTH_M = 6378136.6  # equatorial radius (IERS 2003)

@@ -322,57 +322,92 @@ def rtn_basis(r: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _seg_eval(p0, m0, p1, m1, s):
+    """|p(s)|^2, g = p.p' and g' on the cubic Hermite p(s) (s in step fractions)."""
+    s2 = s * s
+    s3 = s2 * s
+    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
+    h10 = s3 - 2.0 * s2 + s
+    h01 = -2.0 * s3 + 3.0 * s2
+    h11 = s3 - s2
+    d00 = 6.0 * s2 - 6.0 * s
+    d10 = 3.0 * s2 - 4.0 * s + 1.0
+    d11 = 3.0 * s2 - 2.0 * s
+    e00 = 12.0 * s - 6.0
+    e10 = 6.0 * s - 4.0
+    e11 = 6.0 * s - 2.0
+    q = 0.0
+    g = 0.0
+    gp = 0.0
+    for i in range(3):
+        p = h00 * p0[i] + h10 * m0[i] + h01 * p1[i] + h11 * m1[i]
+        dp = d00 * p0[i] + d10 * m0[i] - d00 * p1[i] + d11 * m1[i]
+        ddp = e00 * p0[i] + e10 * m0[i] - e00 * p1[i] + e11 * m1[i]
+        q += p * p
+        g += p * dp
+        gp += dp * dp + p * ddp
+    return q, g, gp
+
+
+SEGMENT_GRID = 16  # sub-intervals scanned for sign changes of p.p' (at most 5 roots)
+
+
+@njit(cache=True)
 def _segment_min_kernel(p0, w0, p1, w1, dt, iters, d_out, s_out):
+    m0 = np.empty(3)
+    m1 = np.empty(3)
     for n in range(p0.shape[0]):
-        c0 = p0[n]
-        c1 = w0[n] * dt
-        c2 = -3.0 * p0[n] - 2.0 * c1 + 3.0 * p1[n] - w1[n] * dt
-        c3 = 2.0 * p0[n] + c1 - 2.0 * p1[n] + w1[n] * dt
-        ch = p1[n] - p0[n]
-        cc = ch[0] * ch[0] + ch[1] * ch[1] + ch[2] * ch[2]
-        s = 0.0
-        if cc > 0.0:
-            s = -(p0[n, 0] * ch[0] + p0[n, 1] * ch[1] + p0[n, 2] * ch[2]) / cc
-        s = min(max(s, 0.0), 1.0)
-        for _ in range(iters):
-            g = 0.0
-            gp = 0.0
-            for i in range(3):
-                p = c0[i] + s * (c1[i] + s * (c2[i] + s * c3[i]))
-                dp = c1[i] + s * (2.0 * c2[i] + 3.0 * s * c3[i])
-                ddp = 2.0 * c2[i] + 6.0 * s * c3[i]
-                g += p * dp
-                gp += dp * dp + p * ddp
-            if gp > 0.0:
-                s = min(max(s - g / gp, 0.0), 1.0)
-        dm = 0.0
-        d0 = 0.0
-        d1 = 0.0
         for i in range(3):
-            p = c0[i] + s * (c1[i] + s * (c2[i] + s * c3[i]))
-            dm += p * p
-            d0 += p0[n, i] * p0[n, i]
-            d1 += p1[n, i] * p1[n, i]
-        best = dm
-        sb = s
-        if d0 <= best:
-            best = d0
-            sb = 0.0
-        if d1 < best:
-            best = d1
+            m0[i] = w0[n, i] * dt
+            m1[i] = w1[n, i] * dt
+        a0 = p0[n]
+        a1 = p1[n]
+        best, g_prev, _ = _seg_eval(a0, m0, a1, m1, 0.0)
+        sb = 0.0
+        q1, _, _ = _seg_eval(a0, m0, a1, m1, 1.0)
+        if q1 < best:
+            best = q1
             sb = 1.0
+        s_prev = 0.0
+        for k in range(1, SEGMENT_GRID + 1):
+            s_k = k / SEGMENT_GRID
+            _, g_k, _ = _seg_eval(a0, m0, a1, m1, s_k)
+            if g_prev < 0.0 <= g_k:  # a local minimum of |p| lies in [s_prev, s_k]
+                lo = s_prev
+                hi = s_k
+                x = 0.5 * (lo + hi)
+                for _ in range(iters):  # Newton on p.p' = 0, safeguarded by bisection
+                    _, gx, gpx = _seg_eval(a0, m0, a1, m1, x)
+                    if gx > 0.0:
+                        hi = x
+                    else:
+                        lo = x
+                    xn = x - gx / gpx if gpx > 0.0 else 0.5 * (lo + hi)
+                    if not (lo <= xn <= hi):
+                        xn = 0.5 * (lo + hi)
+                    if xn == x:
+                        break
+                    x = xn
+                qx, _, _ = _seg_eval(a0, m0, a1, m1, x)
+                if qx < best:
+                    best = qx
+                    sb = x
+            s_prev = s_k
+            g_prev = g_k
         d_out[n] = np.sqrt(best)
         s_out[n] = sb
 
 
-def segment_min_distance(p0, w0, p1, w1, dt_s: float, newton_iters: int = 4):
+def segment_min_distance(p0, w0, p1, w1, dt_s: float, newton_iters: int = 8):
     """Closest approach of a relative motion inside one step, from both ends' states.
 
     p0, w0 / p1, w1: relative position and velocity (..., 3) at the start / end of a step of
     length dt_s. The path is the cubic Hermite through both ends, p(s) = h00 p0 + h10 dt w0 +
-    h01 p1 + h11 dt w1; the minimum of |p(s)| starts from the chord's closest point and is
-    refined by Newton steps on p.p' = 0, then compared with both ends. Returns (d_min, s_min),
-    s_min in [0, 1] the fraction of the step at which it occurs.
+    h01 p1 + h11 dt w1. |p|^2 is a degree-6 polynomial with up to three interior minima
+    (a thrusting agent at low relative speed bends the path), so every sign change of p.p'
+    from - to + on a 16-interval grid is refined by safeguarded Newton (at most newton_iters
+    steps) and the smallest of those minima and both ends is returned. Returns
+    (d_min, s_min), s_min in [0, 1] the fraction of the step at which it occurs.
     """
     arrs = [np.ascontiguousarray(np.asarray(x, float)) for x in (p0, w0, p1, w1)]
     shape = np.broadcast_shapes(*(a.shape for a in arrs))

@@ -221,23 +221,31 @@ class OptimalController(Controller):
                          core.debris_v[s, j], core.t[s], tca, core.tables[s],
                          impulse_steps=(), held_steps=tuple(range(k_max)))
 
-    def _solve(self, lin, rows, d_req: dict[int, float]):
-        """Per slot: (direction, schedule), with M for the schedule as flown (fixed point)."""
+    def _solve(self, lin, rows, d_req: dict[int, float], k_avail: dict[int, int]):
+        """Per slot: (direction, schedule), with M for the schedule as flown (fixed point).
+
+        A slot whose plan needs more burn steps than remain before its last TCA gets a
+        best-effort plan: full thrust along the planned direction over every step left.
+        """
         slot_of = np.array([r[0] for r in rows], np.int64)
+        P = lin.M.shape[1]
         plans = {}
         for s in np.unique(slot_of):
             idx = np.nonzero(slot_of == s)[0]
             b, w, Ms = lin.b[idx], lin.w[idx], lin.M[idx]  # Ms (k, P, 3, 3)
-            weights = np.zeros(Ms.shape[1])
+            weights = np.zeros(P)
             weights[0] = 1.0
             u, sched = np.zeros(3), np.zeros(0)
             for _ in range(MAX_SCHEDULE_ITERS):
                 Meff = np.einsum("p,kpij->kij", weights, Ms)
                 dv = min_dv(b, w, Meff, d_req[int(s)])
                 u, sched = burn_schedule(dv, self.cap)
-                if len(sched) > Ms.shape[1]:
-                    break  # more steps than linearised: caller widens and retries
-                new = np.zeros(Ms.shape[1])
+                if len(sched) > k_avail[int(s)]:
+                    full = self.cap / max(float(np.max(np.abs(u))), 1e-300)
+                    sched = np.full(k_avail[int(s)], full)
+                if len(sched) > P:
+                    break  # more steps than linearised: the caller widens and retries
+                new = np.zeros(P)
                 new[:len(sched)] = sched / max(sched.sum(), 1e-300)
                 if len(sched) == 0 or np.allclose(new, weights, rtol=0, atol=1e-12):
                     break
@@ -252,6 +260,9 @@ class OptimalController(Controller):
         target = {s: self.cfg.clearance_factor * float(core.r_eff[s]) for s in slots}
         accept = {s: 0.5 * (float(core.r_eff[s]) + target[s]) for s in slots}
         d_req = dict(target)
+        k_avail = {s: max(1, int(math.ceil((max(r[2] for r in rows if r[0] == s)
+                                             - float(core.t[s])) / core.ctrl_s - 1e-9)))
+                   for s in slots}
         k_max = 1
         lin = self._linearise(core, rows, k_max)
         plans: dict[int, tuple] = {}
@@ -259,7 +270,7 @@ class OptimalController(Controller):
         for _ in range(self.cfg.max_iterations):
             sub = [r for r in rows if r[0] in todo]
             for _widen in range(8):
-                new = self._solve(self._subset(lin, rows, sub), sub, d_req)
+                new = self._solve(self._subset(lin, rows, sub), sub, d_req, k_avail)
                 need = max(len(p[1]) for p in new.values())
                 if need <= k_max:
                     break

@@ -35,7 +35,6 @@ from satavoid.astro.ephemeris import ephemeris_table
 from satavoid.config import Params
 from satavoid.scenario.blueprint import Blueprint
 
-
 # sigma_max of the position-from-velocity block of near-circular relative motion grows with
 # the lever arm tau = TCA - t up to tau ~ 0.88 orbit (Clohessy-Wiltshire; ~21 h at GEO), so
 # the impulse at t = 0 is the best case for any TCA below this horizon. Beyond it the bound
@@ -142,16 +141,17 @@ def linearise(
     imp_at: dict[int, list[int]] = {}
     for p, i in enumerate(impulse_steps):
         imp_at.setdefault(int(i), []).append(p)
-    held_acc = np.zeros((len(held_steps), nb, 3))
+    held_at: dict[int, list[int]] = {}
     for q, m in enumerate(held_steps):
-        p = len(impulse_steps) + q
-        held_acc[q, 2 + 3 * p:5 + 3 * p] = eye * (h / ph.control_interval_s)
+        held_at.setdefault(int(m), []).append(len(impulse_steps) + q)
+    a_held = eye * (h / ph.control_interval_s)
     r_flat, v_flat = r.reshape(-1, 3), v.reshape(-1, 3)
     owner = np.repeat(np.arange(n, dtype=np.int64), nb)
     tab = np.ascontiguousarray(tables)
     method = D.METHODS[ph.integrator]
     fm = D.force_model_from(ph)
-    zero = np.zeros((n, nb, 3))
+    acc = np.zeros((n, nb, 3))
+    acc_flat = acc.reshape(-1, 3)
     s0r, s0v = np.empty_like(r), np.empty_like(v)
     s1r, s1v = np.empty_like(r), np.empty_like(v)
     t = t0.copy()
@@ -160,11 +160,10 @@ def linearise(
             v[:, 2 + 3 * p:5 + 3 * p] += eye * h
         at = i_lo == i
         s0r[at], s0v[at] = r[at], v[at]
-        acc = zero
-        m_ctrl = i // sub
-        if held_steps and m_ctrl in held_steps:
-            acc = np.broadcast_to(held_acc[list(held_steps).index(m_ctrl)], r.shape)
-        acc_flat = np.ascontiguousarray(acc).reshape(-1, 3)
+        if i % sub == 0:  # a new control step: switch the held burns
+            acc[:] = 0.0
+            for p in held_at.get(i // sub, ()):
+                acc[:, 2 + 3 * p:5 + 3 * p] = a_held
         D.advance(r_flat, v_flat, owner, t, acc_flat, dt, tab, ph.ephemeris_grid_s, fm, method)
         t = t + dt
         s1r[at], s1v[at] = r[at], v[at]

@@ -35,7 +35,7 @@ FIGURES = ("success_collision_rates", "cumulative_dv", "min_distance", "reward_d
 
 _CB = sns.color_palette("colorblind", 10)
 COLORS: dict[str, Any] = {"ppo": _CB[0], "dqn": _CB[1], "rule_based": _CB[2],
-                          "impulsive": _CB[3], "no_action": _CB[7], "optimal": _CB[4]}
+                          "impulsive": "#8c564b", "no_action": _CB[7], "optimal": _CB[4]}
 SUCCESS_COLOR = _CB[2]
 COLLISION_COLOR = _CB[3]
 AGENT_COLOR = "#1a9641"  # the paper's green agent
@@ -185,14 +185,19 @@ class FigureContext:
 def save(fig: plt.Figure, out_dir: Path, name: str, dpi: int) -> list[Path]:
     """PNG (at `dpi`) and SVG, each written to a temporary file and renamed into place."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    # one layout pass for the tight bounding box, shared by both formats (saves a draw each)
+    fig.canvas.draw()
+    bbox = fig.get_tightbbox(fig.canvas.get_renderer()).padded(0.25)
     paths = []
     for ext in ("png", "svg"):
         path = out_dir / f"{name}.{ext}"
         tmp = out_dir / f".{name}.{ext}.tmp"
         meta = {"Date": None} if ext == "svg" else None
-        fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches="tight", pad_inches=0.25,
-                    metadata=meta)
-        os.replace(tmp, path)
+        try:
+            fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches=bbox, metadata=meta)
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
         paths.append(path)
     plt.close(fig)
     return paths
@@ -328,8 +333,12 @@ def cumulative_dv(ctx: FigureContext) -> list[Path]:
         sns.boxplot(data=df, x="name", y="delta_v_mps", hue="name", order=names,
                     hue_order=names, palette=pal, showfliers=False, ax=ax2, legend=False,
                     boxprops={"alpha": 0.55}, width=0.6)
-        sns.stripplot(data=df, x="name", y="delta_v_mps", order=names, color="0.2", size=2.5,
-                      alpha=0.5, jitter=0.22, ax=ax2)
+        # the episodes as points, with a seeded jitter (seaborn's uses the global RNG)
+        rng = np.random.default_rng(0)
+        pos_of = {n: i for i, n in enumerate(names)}
+        xs = df["name"].map(pos_of).to_numpy(float) + rng.uniform(-0.22, 0.22, len(df))
+        ax2.scatter(xs, df["delta_v_mps"], s=5, color="0.2", alpha=0.5, lw=0, zorder=3,
+                    rasterized=True)  # thousands of points: keep the SVG small
         top = float(df["delta_v_mps"].max()) if len(df) else 1.0
         if top > 0 and df["delta_v_mps"].gt(0).any():
             pos = df.loc[df["delta_v_mps"] > 0, "delta_v_mps"]
@@ -540,16 +549,21 @@ def _sample_episodes(ctx: FigureContext, keys: Sequence[str]) -> list[int]:
     return sorted(int(e) for e in chosen)
 
 
-def _set_equal_3d(ax: Any, pts: np.ndarray) -> None:
+def _set_equal_3d(ax: Any, pts: np.ndarray, equal: bool = True) -> None:
+    """Limits around `pts`: one scale for all axes (equal) or each axis its own."""
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts) == 0:
         return
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     c = (lo + hi) / 2
-    r = max(float((hi - lo).max()) / 2, 1e-9) * 1.05
-    ax.set_xlim(c[0] - r, c[0] + r)
-    ax.set_ylim(c[1] - r, c[1] + r)
-    ax.set_zlim(c[2] - r, c[2] + r)
+    half = np.maximum((hi - lo) / 2, 1e-9) * 1.08
+    if equal:
+        half[:] = half.max()
+    else:  # keep small offsets visible, but no axis below 5% of the largest
+        half = np.maximum(half, 0.05 * half.max())
+    ax.set_xlim(c[0] - half[0], c[0] + half[0])
+    ax.set_ylim(c[1] - half[1], c[1] + half[1])
+    ax.set_zlim(c[2] - half[2], c[2] + half[2])
     ax.set_box_aspect((1, 1, 1))
 
 
@@ -613,11 +627,12 @@ def trajectories(ctx: FigureContext) -> list[Path]:
     ax1.set_zlabel("z (10³ km)")
     ax1.set_title("Inertial frame (ECI), with the Earth for scale")
     ax2.scatter(0, 0, 0, color="black", marker="P", s=60)
-    _set_equal_3d(ax2, np.vstack(rtn_pts))
+    _set_equal_3d(ax2, np.vstack(rtn_pts), equal=False)
     ax2.set_xlabel("along-track T (km)")
     ax2.set_ylabel("radial R (km)")
     ax2.set_zlabel("cross-track N (km)")
-    ax2.set_title("Offset from the nominal (no-thrust) slot, RTN frame")
+    ax2.set_title("Offset from the nominal (no-thrust) slot, RTN frame\n"
+                  "(each axis scaled to the data)")
     handles = [Line2D([], [], color=color(k), lw=2, label=display_name(k)) for k in keys]
     handles += [Line2D([], [], color="0.3", ls=styles[i % len(styles)], label=f"episode {e}")
                 for i, e in enumerate(eps)]
@@ -638,7 +653,8 @@ def trajectories(ctx: FigureContext) -> list[Path]:
 # ------------------------------------------------------------------ encounter samples
 def pick_avoidance_episode(episodes: pd.DataFrame) -> tuple[str, int] | None:
     """A success on a collision course: the smallest-min-distance success of the first of
-    ppo, rule_based, impulsive, optimal, dqn, preferring scenarios no-action collided in."""
+    ppo, rule_based, impulsive, optimal, dqn, preferring outcome "success" (over fuel-depleted
+    or timed-out survivals) and scenarios that no-action collided in."""
     if episodes.empty:
         return None
     na_hits = set(episodes.loc[(episodes["controller"] == "no_action")
@@ -647,10 +663,13 @@ def pick_avoidance_episode(episodes: pd.DataFrame) -> tuple[str, int] | None:
         g = episodes[(episodes["controller"] == key) & episodes["success"].astype(bool)]
         if g.empty:
             continue
-        threat = g[g["episode"].astype(int).isin(na_hits)]
-        g = threat if not threat.empty else g
-        row = g.sort_values(["min_distance_m", "episode"]).iloc[0]
-        return key, int(row["episode"])
+        clean = g["outcome"] == "success"  # a real success, not a fuel-out or timeout
+        threat = g["episode"].astype(int).isin(na_hits)
+        for mask in (clean & threat, clean, threat, None):
+            cand = g if mask is None else g[mask]
+            if not cand.empty:
+                row = cand.sort_values(["min_distance_m", "episode"]).iloc[0]
+                return key, int(row["episode"])
     return None
 
 
@@ -827,7 +846,7 @@ def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind
     h2, _ = ax2.get_legend_handles_labels()
     ax2.legend(handles=h2 + [Line2D([], [], color="#7b3294", lw=1.2, ls="-.",
                                     label=f"closest approach, t = {t_ca:,.0f} s"), *zone],
-               loc="upper right", fontsize=8.5)
+               loc="lower left", fontsize=8.5, framealpha=0.9)
     ax2.set_title("Separation and thrust over the episode")
     ax3.step(t, mag, where="pre", color=THRUST_COLOR, lw=1.3, label="|action| per step")
     ax3.fill_between(t, mag, step="pre", color=THRUST_COLOR, alpha=0.25)
@@ -875,7 +894,7 @@ def dv_vs_bound(ctx: FigureContext) -> list[Path]:
                         hue_order=names, palette={display_name(k): color(k) for k in keys},
                         style="Episode outcome", style_order=["no collision", "collision"],
                         markers={"no collision": "o", "collision": "X"}, s=28, alpha=0.75,
-                        ax=ax, edgecolor="none")
+                        ax=ax, edgecolor="none", rasterized=True)
         ax.set_xscale("log")
         ax.set_yscale("log")
         lo = float(min(pos["dv_bound_mps"].min(), pos["delta_v_mps"].min())) * 0.7
@@ -938,7 +957,7 @@ def training_curves(ctx: FigureContext) -> list[Path]:
             y = df[ycol].to_numpy(float) * scale
             if row == 0:
                 ax.plot(x, y, color=color(algo), lw=0.8, alpha=0.45, label="per rollout")
-                win = max(1, len(y) // 25)
+                win = max(3, len(y) // 10) if len(y) >= 6 else 1
                 ax.plot(x, pd.Series(y).rolling(win, min_periods=1).mean(), color=color(algo),
                         lw=2, label=f"rolling mean ({win} rollouts)")
             else:
@@ -954,8 +973,8 @@ def training_curves(ctx: FigureContext) -> list[Path]:
                     ax.axvline(start, color="0.35", ls="--", lw=1,
                                label="curriculum stage boundary" if first else None)
                     first = False
-                ax.text(start + 0.01 * max(xmax, 1), 0.98, s.name, transform=ax.get_xaxis_transform(),
-                        ha="left", va="top", fontsize=8.5, color="0.3")
+                ax.text(start + 0.01 * max(xmax, 1), 0.98, s.name, ha="left", va="top",
+                        transform=ax.get_xaxis_transform(), fontsize=8.5, color="0.3")
             ax.set_xlim(0, xmax * 1.01 if xmax > 0 else None)
             from matplotlib.ticker import EngFormatter
 
@@ -1013,7 +1032,7 @@ def render_all(ctx: FigureContext, names: Sequence[str] = FIGURES) -> dict[str, 
         for name in names:
             try:
                 out[name] = RENDERERS[name](ctx)
-            except Exception as err:  # noqa: BLE001 - the report must still be written
+            except Exception as err:  # the report must still be written
                 plt.close("all")
                 ctx.note(f"{name}: rendering failed ({type(err).__name__}: {err}); "
                          "placeholder figure.")

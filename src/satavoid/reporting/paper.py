@@ -99,7 +99,7 @@ COMPARED_METRICS: tuple[tuple[str, str, str, str], ...] = (
     ("collision_rate", "Collision rate", "%", "rate"),
     ("success_rate", "Success rate (no collision)", "%", "rate"),
     ("avg_reward", "Avg reward", "", "reward"),
-    ("avg_steps", "Avg steps", "steps", "number"),
+    ("avg_steps", "Avg steps", "", "number"),
     ("avg_delta_v_mps", "Avg delta-v", "m/s", "number"),
     ("avg_min_distance_m", "Avg min distance", "m", "number"),
     ("fuel_used_kg", "Fuel used", "kg", "number"),

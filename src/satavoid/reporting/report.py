@@ -94,7 +94,7 @@ def _rel(path: Path, start: Path) -> str:
     return os.path.relpath(path, start).replace(os.sep, "/")
 
 
-def _readme(params: Params, out_dir: Path, metrics: dict[str, Any], episodes: pd.DataFrame,
+def _readme(params: Params, out_dir: Path, metrics: dict[str, Any],
             tables: list[tabs.Table], table_files: dict[str, list[Path]],
             figure_files: dict[str, list[Path]], notes: list[str], commit: str) -> str:
     from satavoid.reporting import paper
@@ -114,7 +114,7 @@ def _readme(params: Params, out_dir: Path, metrics: dict[str, Any], episodes: pd
         "",
         "## Definitions",
         "",
-        f"- **Success rate = share of episodes without a collision**, the sense of the paper's "
+        "- **Success rate = share of episodes without a collision**, the sense of the paper's "
         "Table 1 (its PPO 97.5% = 970 successes + 5 fuel-depleted episodes). Fuel-depleted "
         "and timed-out episodes therefore count as successes; the terminations table gives "
         "the four outcomes (success, collision, fuel depleted, timeout) separately. "
@@ -234,7 +234,7 @@ def run(
         notes.append(f"no telemetry under `{_rel(at(telemetry_dir), base)}`: the per-step "
                      "figures are placeholders.")
     for key in tabs.order_controllers(metrics):
-        if key not in ep_keys:
+        if ep_keys and key not in ep_keys:
             notes.append(f"{tabs.display_name(key)}: in metrics.json but not in "
                          "episodes.parquet: left out of the per-episode figures.")
         if tel_keys and key not in tel_keys:
@@ -257,8 +257,8 @@ def run(
             notes.append(n)
     plots = sorted(p for p in (out / "plots").rglob("*.csv")) if (out / "plots").is_dir() else []
 
-    readme_text = _readme(params, out, metrics, episodes, tables, table_files, figure_files,
-                          notes, commit or git_commit())
+    readme_text = _readme(params, out, metrics, tables, table_files, figure_files, notes,
+                          commit or git_commit())
     readme = tabs.atomic_write_text(out / "README.md", readme_text)
 
     logged = False

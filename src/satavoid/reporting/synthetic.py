@@ -229,7 +229,8 @@ def _rewards(params: Params, d: float, pm: float, vc_prev: float, vc: float, dv:
         pen += rc.smoothness * da2
     out["delta_v_penalty"] = -pen
     excess = dv_cum - rp.soft_dv_budget_mps
-    out["cumulative_penalty"] = -rc.cumulative * excess**rp.cumulative_exponent if excess > 0 else 0.0
+    if excess > 0:
+        out["cumulative_penalty"] = -rc.cumulative * excess**rp.cumulative_exponent
     if k % rp.milestone_every == 0:
         out["milestone"] = rc.milestone
     return out

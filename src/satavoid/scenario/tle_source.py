@@ -10,7 +10,7 @@ still injected by the generator.
 from __future__ import annotations
 
 import math
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +41,7 @@ class GeoCatalog:
             seconds=int(rng.uniform(0, 86400.0)))
 
     def draw(self, rng: np.random.Generator, epoch: datetime, max_background: int):
-        t = epoch.replace(tzinfo=timezone.utc)
+        t = epoch.replace(tzinfo=UTC)
         r, v = propagate_gcrs(self.records, t)
         ok = np.isfinite(r).all(axis=1)
         idx = np.nonzero(ok & self.slot_ok)[0]

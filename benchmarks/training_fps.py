@@ -1,0 +1,195 @@
+"""PPO training throughput: our SatAvoidVecEnv against a zero-cost dummy VecEnv.
+
+Both runs use the same PPO (params.training.ppo: hyperparameters, n_envs, seed, torch
+threads) for the same number of steps, one after the other in one process. The dummy env
+has the same observation / action spaces, returns a preallocated zero observation and zero
+reward, and ends every episode after env.max_steps steps: what remains is SB3 + torch.
+
+Reported per run: fps (timesteps / wall time of learn()), the env's own time (step + reset,
+timed by a wrapper), the train() time and the rest (policy inference, rollout buffer,
+callbacks). env_overhead = 1 - fps_ours / fps_dummy (target < 25 %); env_share = env time /
+wall time of our run. Our env runs the first curriculum stage (training starts there).
+PPO's target_kl early stopping can end an update early in one run and not the other;
+`epochs_run` shows how many epochs each run's updates actually did.
+
+    python benchmarks/training_fps.py [--steps 49152] [--params params.yaml]
+-> benchmarks/results/training_fps.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnvWrapper
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+from satavoid.config import load_params
+from satavoid.env.vec_env import SatAvoidVecEnv
+from satavoid.training import common, ppo
+
+RESULTS = Path(__file__).resolve().parent / "results" / "training_fps.json"
+
+
+class DummyVecEnv(VecEnv):
+    """Zero-cost env of the given spaces: zero observations and rewards, fixed-length episodes."""
+
+    def __init__(self, n_envs: int, observation_space, action_space, episode_steps: int):
+        super().__init__(n_envs, observation_space, action_space)
+        self.episode_steps = int(episode_steps)
+        self._obs = np.zeros((n_envs,) + observation_space.shape, dtype=np.float32)
+        self._rew = np.zeros(n_envs, dtype=np.float32)
+        self._t = 0
+        self.render_mode = None
+
+    def reset(self):
+        self._t = 0
+        return self._obs.copy()
+
+    def step_async(self, actions) -> None:
+        pass
+
+    def step_wait(self):
+        self._t += 1
+        if self._t >= self.episode_steps:
+            self._t = 0
+            done = np.ones(self.num_envs, dtype=bool)
+            infos = [{"terminal_observation": self._obs[i], "TimeLimit.truncated": True,
+                      "episode": {"r": 0.0, "l": self.episode_steps}}
+                     for i in range(self.num_envs)]
+        else:
+            done = np.zeros(self.num_envs, dtype=bool)
+            infos = [{} for _ in range(self.num_envs)]
+        return self._obs.copy(), self._rew.copy(), done, infos
+
+    def close(self) -> None:
+        pass
+
+    def seed(self, seed=None):
+        return [seed] * self.num_envs
+
+    def get_attr(self, attr_name, indices=None):
+        return [getattr(self, attr_name)] * self.num_envs
+
+    def set_attr(self, attr_name, value, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        return [getattr(self, method_name)(*args, **kwargs)] * self.num_envs
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return [False] * self.num_envs
+
+
+class TimedVecEnv(VecEnvWrapper):
+    """Accumulates the wall time spent inside the wrapped env."""
+
+    def __init__(self, venv):
+        super().__init__(venv)
+        self.env_s = 0.0
+
+    def reset(self):
+        t = time.perf_counter()
+        out = self.venv.reset()
+        self.env_s += time.perf_counter() - t
+        return out
+
+    def step_async(self, actions) -> None:
+        t = time.perf_counter()
+        self.venv.step_async(actions)
+        self.env_s += time.perf_counter() - t
+
+    def step_wait(self):
+        t = time.perf_counter()
+        out = self.venv.step_wait()
+        self.env_s += time.perf_counter() - t
+        return out
+
+
+def measure(params, env, steps: int) -> dict:
+    cfg = params.training.ppo
+    common.seed_everything(cfg.seed, params.training.torch_threads)
+    timed = TimedVecEnv(env)
+    model = ppo.make_model(params, timed)
+    train_s = [0.0]
+    inner = model.train
+
+    def timed_train() -> None:
+        t = time.perf_counter()
+        inner()
+        train_s[0] += time.perf_counter() - t
+
+    model.train = timed_train
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps, log_interval=None)
+    wall = time.perf_counter() - t0
+    n = int(model.num_timesteps)
+    rollouts = n // (cfg.n_steps * cfg.n_envs)
+    return {
+        "timesteps": n,
+        "wall_s": wall,
+        "fps": n / wall,
+        "env_s": timed.env_s,
+        "train_s": train_s[0],
+        "other_s": wall - timed.env_s - train_s[0],
+        "env_share": timed.env_s / wall,
+        "train_share": train_s[0] / wall,
+        "epochs_run": int(model._n_updates),
+        "epochs_max": rollouts * cfg.n_epochs,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--params", default=None)
+    ap.add_argument("--steps", type=int, default=None,
+                    help="timesteps per run (default: 3 rollouts = 3 * n_steps * n_envs)")
+    ap.add_argument("--out", default=str(RESULTS))
+    args = ap.parse_args()
+    params = load_params(args.params)
+    cfg = params.training.ppo
+    steps = args.steps or 3 * cfg.n_steps * cfg.n_envs
+
+    ours_env = SatAvoidVecEnv(params, cfg.n_envs, reward_set="train", split="train",
+                              seed=common.env_seed(params))
+    cur = common.Curriculum(params.training.curriculum)
+    if cur.phases[0].stage is not None:
+        ours_env.set_stage(cur.phases[0].stage)
+    dummy_env = DummyVecEnv(cfg.n_envs, ours_env.observation_space, ours_env.action_space,
+                            params.env.max_steps)
+
+    ours = measure(params, ours_env, steps)
+    print(f"ours : {ours['fps']:7.1f} fps  env {ours['env_share']:.1%} of wall, "
+          f"train {ours['train_share']:.1%}", flush=True)
+    dummy = measure(params, dummy_env, steps)
+    print(f"dummy: {dummy['fps']:7.1f} fps  train {dummy['train_share']:.1%}", flush=True)
+    overhead = 1.0 - ours["fps"] / dummy["fps"]
+    result = {
+        "benchmark": "ppo_training_fps",
+        "steps_per_run": steps,
+        "ours": ours,
+        "dummy": dummy,
+        "env_overhead": overhead,
+        "env_overhead_target": 0.25,
+        "meets_target": bool(overhead < 0.25),
+        "env_stage": cur.phases[0].name,
+        "obs_dim": int(ours_env.observation_space.shape[0]),
+        "n_envs": cfg.n_envs,
+        "torch_threads": params.training.torch_threads,
+        "params_hash": params.hash(),
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                    "python": platform.python_version(),
+                    "load_avg_1m_at_end": os.getloadavg()[0]},
+    }
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    common.atomic_write_json(args.out, result)
+    print(f"env overhead = 1 - fps_ours / fps_dummy = {overhead:.1%} (target < 25%) "
+          f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    main()
