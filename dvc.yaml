@@ -124,10 +124,55 @@ stages:
       - scenario.debris_radius_m
       - scenario.margin_m
       - reward.safety_buffer_m
+      - physics.control_interval_s
+      - physics.thrust_frame
+      - evaluation.controllers
     outs:
       - reports/tables:
           cache: false
       - reports/figures:
           cache: false
+      - reports/plots:
+          cache: false
       - reports/README.md:
           cache: false
+
+plots:
+  - success_rate:
+      template: bar_horizontal
+      x: success_rate
+      y:
+        reports/plots/success.csv: name
+  - cumulative_dv:
+      template: linear
+      x: t_s
+      y_label: mean cumulative delta-v (m/s)
+      y:
+        reports/plots/cumulative_dv/ppo.csv: dv_mean_mps
+        reports/plots/cumulative_dv/dqn.csv: dv_mean_mps
+        reports/plots/cumulative_dv/rule_based.csv: dv_mean_mps
+        reports/plots/cumulative_dv/impulsive.csv: dv_mean_mps
+        reports/plots/cumulative_dv/no_action.csv: dv_mean_mps
+        reports/plots/cumulative_dv/optimal.csv: dv_mean_mps
+  - min_distance:
+      template: linear
+      x: t_s
+      y_label: running min distance (m)
+      y:
+        reports/plots/min_distance/ppo.csv: d_min_mean_m
+        reports/plots/min_distance/dqn.csv: d_min_mean_m
+        reports/plots/min_distance/rule_based.csv: d_min_mean_m
+        reports/plots/min_distance/impulsive.csv: d_min_mean_m
+        reports/plots/min_distance/no_action.csv: d_min_mean_m
+        reports/plots/min_distance/optimal.csv: d_min_mean_m
+  - training_reward:
+      x: timesteps
+      y:
+        models/ppo/progress.csv: ep_rew_mean
+        models/dqn/progress.csv: ep_rew_mean
+  - validation_success:
+      x: timesteps
+      y:
+        models/ppo/validation.csv: success_rate
+        models/dqn/validation.csv: success_rate
+  - reports/figures

@@ -41,6 +41,14 @@ from satavoid.controllers.base import Controller
 from satavoid.env.core import RUNNING, SUCCESS
 from satavoid.evaluation.bound import linearise
 
+# fixed, symmetry-breaking SLSQP starts (several threats): the 6 axes and 8 cube diagonals,
+# slightly rotated so that no start sits on a symmetry plane of a hand-built case
+_ROT = np.array([[0.96, -0.2, 0.19], [0.22, 0.97, -0.1], [-0.16, 0.14, 0.98]])
+_START_DIRECTIONS = [
+    _ROT @ (v / np.linalg.norm(v)) for v in
+    [np.eye(3)[i] * sg for i in range(3) for sg in (1.0, -1.0)]
+    + [np.array([x, y, z]) for x in (1.0, -1.0) for y in (1.0, -1.0) for z in (1.0, -1.0)]
+]
 ANGLES = 720
 NEWTON = 8
 MAX_SCHEDULE_ITERS = 6
@@ -105,33 +113,55 @@ def _miss(b, w, M, dv):
     return np.linalg.norm(x - wh * np.sum(x * wh, -1, keepdims=True), axis=-1)
 
 
-def min_dv(b: np.ndarray, w: np.ndarray, M: np.ndarray, d_req: float) -> np.ndarray:
-    """Minimum-norm dv with |P_j (b_j + M_j dv)| >= d_req for every threat j (k >= 1)."""
+def min_dv(b: np.ndarray, w: np.ndarray, M: np.ndarray, d_req: float,
+           x0: np.ndarray | None = None) -> np.ndarray:
+    """Minimum-norm dv with |P_j (b_j + M_j dv)| >= d_req for every threat j (k >= 1).
+
+    x0: the solution of a nearby problem (re-solving after a small change of M or d_req):
+    a local refinement from it (plus the single-threat starts) replaces the global search.
+    """
     b, w, M = (np.asarray(x, float) for x in (b, w, M))
     k = len(b)
     if k == 0:
         return np.zeros(3)
     singles = single_threat_min_dv(b, w, M, np.full(k, d_req))
     tol = 1e-9 * d_req
-    feas = [np.all(_miss(b, w, M, s) >= d_req - tol) for s in singles]
     norms = np.linalg.norm(singles, axis=1)
-    # the largest single-threat optimum that clears everything solves the whole problem
+    # the largest single-threat optimum solves a relaxation: if it clears every threat it
+    # is the optimum of the whole problem
     order = np.argsort(-norms)
-    if feas[order[0]]:
+    if np.all(_miss(b, w, M, singles[order[0]]) >= d_req - tol):
         return singles[order[0]]
     from scipy.optimize import minimize
 
-    cons = [{"type": "ineq",
-             "fun": (lambda x, j=j: (_miss(b[j:j + 1], w[j:j + 1], M[j:j + 1], x)[0] ** 2
-                                     - d_req ** 2) / d_req ** 2)} for j in range(k)]
-    starts = [s * f for s in singles for f in (1.0, 1.5)] + [singles.sum(axis=0)]
+    wh = w / np.maximum(np.linalg.norm(w, axis=-1, keepdims=True), 1e-300)
+    P = np.eye(3) - wh[:, :, None] * wh[:, None, :]
+    Pb = np.einsum("kij,kj->ki", P, b) / d_req  # scaled by d_req: constraints of order one
+    PM = np.einsum("kij,kjl->kil", P, M) / d_req
+
+    def con(x):
+        y = Pb + PM @ x
+        return np.sum(y * y, -1) - 1.0
+
+    def con_jac(x):
+        y = Pb + PM @ x
+        return 2.0 * np.einsum("ki,kij->kj", y, PM)
+
+    cons = [{"type": "ineq", "fun": con, "jac": con_jac}]
+    starts = [singles[j] for j in order] + [singles.sum(axis=0)]
+    if x0 is not None and np.linalg.norm(x0) > 0:
+        starts.insert(0, np.asarray(x0, float))
+    else:
+        scale = max(norms[order[0]], 1e-6)
+        starts += [scale * u for u in _START_DIRECTIONS]
     best, best_n = None, np.inf
-    for x0 in starts:
-        res = minimize(lambda x: float(x @ x), x0, jac=lambda x: 2 * x, constraints=cons,
-                       method="SLSQP", options={"maxiter": 200, "ftol": 1e-12})
+    for xs in starts:
+        res = minimize(lambda x: float(x @ x), xs, jac=lambda x: 2 * x, constraints=cons,
+                       method="SLSQP", options={"maxiter": 200, "ftol": 1e-14})
         x = res.x
-        if np.all(_miss(b, w, M, x) >= d_req - 1e3 * tol) and np.linalg.norm(x) < best_n:
-            best, best_n = x, np.linalg.norm(x)
+        n = float(np.linalg.norm(x))
+        if n < best_n and np.all(_miss(b, w, M, x) >= d_req - 1e3 * tol):
+            best, best_n = x, n
     if best is None:  # fall back: scale the largest candidate up until it clears everything
         x = singles[order[0]] if norms[order[0]] > 0 else singles.sum(axis=0)
         u = x / max(np.linalg.norm(x), 1e-300)
@@ -221,7 +251,8 @@ class OptimalController(Controller):
                          core.debris_v[s, j], core.t[s], tca, core.tables[s],
                          impulse_steps=(), held_steps=tuple(range(k_max)))
 
-    def _solve(self, lin, rows, d_req: dict[int, float], k_avail: dict[int, int]):
+    def _solve(self, lin, rows, d_req: dict[int, float], k_avail: dict[int, int],
+               warm: dict[int, np.ndarray]):
         """Per slot: (direction, schedule), with M for the schedule as flown (fixed point).
 
         A slot whose plan needs more burn steps than remain before its last TCA gets a
@@ -235,12 +266,14 @@ class OptimalController(Controller):
             b, w, Ms = lin.b[idx], lin.w[idx], lin.M[idx]  # Ms (k, P, 3, 3)
             weights = np.zeros(P)
             weights[0] = 1.0
-            u, sched = np.zeros(3), np.zeros(0)
+            u, sched, saturated = np.zeros(3), np.zeros(0), False
+            dv = warm.get(int(s))
             for _ in range(MAX_SCHEDULE_ITERS):
                 Meff = np.einsum("p,kpij->kij", weights, Ms)
-                dv = min_dv(b, w, Meff, d_req[int(s)])
+                dv = min_dv(b, w, Meff, d_req[int(s)], x0=dv)
                 u, sched = burn_schedule(dv, self.cap)
-                if len(sched) > k_avail[int(s)]:
+                saturated = len(sched) > k_avail[int(s)]
+                if saturated:
                     full = self.cap / max(float(np.max(np.abs(u))), 1e-300)
                     sched = np.full(k_avail[int(s)], full)
                 if len(sched) > P:
@@ -250,7 +283,8 @@ class OptimalController(Controller):
                 if len(sched) == 0 or np.allclose(new, weights, rtol=0, atol=1e-12):
                     break
                 weights = new
-            plans[int(s)] = (u, sched)
+            plans[int(s)] = (u, sched, saturated)
+            warm[int(s)] = dv
         return plans
 
     def _plan(self, core, rows) -> None:
@@ -266,11 +300,12 @@ class OptimalController(Controller):
         k_max = 1
         lin = self._linearise(core, rows, k_max)
         plans: dict[int, tuple] = {}
+        warm: dict[int, np.ndarray] = {}
         todo = list(slots)
         for _ in range(self.cfg.max_iterations):
             sub = [r for r in rows if r[0] in todo]
             for _widen in range(8):
-                new = self._solve(self._subset(lin, rows, sub), sub, d_req, k_avail)
+                new = self._solve(self._subset(lin, rows, sub), sub, d_req, k_avail, warm)
                 need = max(len(p[1]) for p in new.values())
                 if need <= k_max:
                     break
@@ -280,17 +315,17 @@ class OptimalController(Controller):
             d_sim = self._rollout(core, rows, {s: plans[s] for s in todo})
             again = []
             for s in todo:
-                if d_sim[s] < accept[s]:
+                if d_sim[s] < accept[s] and not plans[s][2]:
                     d_req[s] += target[s] - d_sim[s]  # raise the target by the shortfall
                     again.append(s)
             if not again:
                 break
             todo = again
         for s in slots:
-            u, sched = plans[s]
+            u, sched, saturated = plans[s]
             self.u[s], self.sched[s], self.start[s] = u, sched, core.steps[s]
             self.last_plan[s] = {"dv_mps": float(sched.sum()), "steps": len(sched),
-                                 "d_req_m": d_req[s]}
+                                 "d_req_m": d_req[s], "saturated": saturated}
 
     @staticmethod
     def _subset(lin, rows, sub):
@@ -318,7 +353,7 @@ class OptimalController(Controller):
                 break
             acc = np.zeros((sim.B, 3))
             for s in slots:
-                u, sched = plans[int(s)]
+                u, sched = plans[int(s)][:2]
                 m = int(sim.steps[s] - steps0[s])
                 if m < len(sched):
                     acc[s] = u * (sched[m] / sim.ctrl_s)
@@ -331,15 +366,14 @@ class OptimalController(Controller):
     # ------------------------------------------------------------------ re-planning
     def _screen(self, core) -> None:
         """Re-plan for objects newly on a collision course (linear screen, then propagate)."""
-        d, t_star, miss, _ = core.geometry()
+        _, t_star, miss, _ = core.geometry()
+        done = np.array([core.steps[s] - self.start[s] >= len(self.sched[s])
+                         for s in range(core.B)])
+        hit = (core.mask & (miss < core.r_eff[:, None]) & (t_star > 2 * core.ctrl_s)
+               & (t_star < self.cfg.replan_horizon_s) & (core.active & done)[:, None])
         rows = []
-        horizon = self.cfg.replan_horizon_s
-        for s in np.nonzero(core.active)[0]:
-            if int(core.steps[s] - self.start[s]) < len(self.sched[s]):
-                continue  # still burning
-            hit = (core.mask[s] & (miss[s] < core.r_eff[s]) & (t_star[s] > 2 * core.ctrl_s)
-                   & (t_star[s] < horizon))
-            new = [int(j) for j in np.nonzero(hit)[0] if int(j) not in self.handled[s]]
+        for s in np.nonzero(hit.any(axis=1))[0]:
+            new = [int(j) for j in np.nonzero(hit[s])[0] if int(j) not in self.handled[s]]
             if not new:
                 continue
             self.handled[s].update(new)

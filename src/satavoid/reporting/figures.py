@@ -699,7 +699,7 @@ def _rtn_basis(r: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 ENCOUNTER_COLS = ("step", "t_s", "r_x_m", "r_y_m", "r_z_m", "v_x_mps", "v_y_mps", "v_z_mps",
                   "action_x", "action_y", "action_z", "d_min_m", "debris_x_m", "debris_y_m",
-                  "debris_z_m", "offset_r_m", "offset_t_m", "offset_n_m")
+                  "debris_z_m", "offset_r_m", "offset_t_m", "offset_n_m", "nearest_debris")
 
 
 def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind: str
@@ -747,6 +747,10 @@ def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind
     agent0 = np.vstack([np.zeros(3), agent])
     ap = agent0 - a_ca
     dp = debris - a_ca
+    # the debris path follows the object nearest at closest approach only (the nearest one
+    # can change during an episode; joining different objects would draw a false path)
+    nid = g["nearest_debris"].to_numpy()
+    dp[nid != nid[i]] = np.nan
     lo, hi = max(0, i - 8), min(len(g), i + 9)
     excursion = float(np.linalg.norm(ap[lo:hi + 1], axis=1).max()) if hi > lo else 0.0
     half = max(3.0 * d_ca, 1.3 * excursion, 2.5 * ctx.r_eff)
@@ -775,7 +779,8 @@ def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind
     D = clip(dense)
     ax.plot(A[:, 1], A[:, 0], A[:, 2], color=AGENT_COLOR, lw=2.4,
             label="agent trajectory (relative to its no-thrust orbit)")
-    ax.plot(D[:, 1], D[:, 0], D[:, 2], color=DEBRIS_COLOR, lw=2.4, label="nearest debris path")
+    ax.plot(D[:, 1], D[:, 0], D[:, 2], color=DEBRIS_COLOR, lw=2.4,
+            label="path of the debris nearest at closest approach")
     slot = -a_ca
     if np.all(np.abs(slot) <= half):
         s_ = slot * sc
