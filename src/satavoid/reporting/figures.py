@@ -8,7 +8,6 @@ missing controller or optional input: it draws what it has, or a placeholder say
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -27,6 +26,7 @@ from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
 from satavoid.config import Params  # noqa: E402
+from satavoid.evaluation.metrics import wilson_interval  # noqa: E402
 from satavoid.reporting.tables import display_name, order_controllers  # noqa: E402
 
 FIGURES = ("success_collision_rates", "cumulative_dv", "min_distance", "reward_dv_kde",
@@ -223,16 +223,6 @@ def _placeholder_figure(ctx: FigureContext, name: str, title: str, text: str) ->
     return save(fig, ctx.out_dir, name, ctx.dpi)
 
 
-def _wilson(k: float, n: float, z: float = 1.959963984540054) -> tuple[float, float]:
-    if n <= 0:
-        return (0.0, 1.0)
-    p = k / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(max(p * (1 - p) / n + z * z / (4 * n * n), 0.0)) / den
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
 def _write_plot_csv(ctx: FigureContext, rel: str, df: pd.DataFrame) -> None:
     if ctx.plots_dir is None:
         return
@@ -257,7 +247,7 @@ def success_collision_rates(ctx: FigureContext) -> list[Path]:
         n = float(m.get("episodes") or 0)
         s = float(m["success_rate"])
         ci = m.get("success_rate_ci95")
-        lo, hi = (float(ci[0]), float(ci[1])) if ci else _wilson(s * n, n)
+        lo, hi = (float(ci[0]), float(ci[1])) if ci else wilson_interval(int(round(s * n)), int(n))
         succ.append(s)
         coll.append(float(m.get("collision_rate", 1 - s)))
         s_err.append((s - lo, hi - s))

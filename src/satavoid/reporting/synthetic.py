@@ -27,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from satavoid.config import Params
+from satavoid.evaluation.metrics import wilson_interval
 
 MU_EARTH = 3.986004418e14  # m^3/s^2
 R_GEO = 42_164_170.0  # m
@@ -49,16 +50,6 @@ class SyntheticPaths:
 def _unit(x: np.ndarray) -> np.ndarray:
     n = float(np.linalg.norm(x))
     return x / n if n > 0 else x
-
-
-def _wilson(k: int, n: int, z: float = 1.959963984540054) -> list[float]:
-    if n == 0:
-        return [0.0, 1.0]
-    p = k / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return [max(0.0, centre - half), min(1.0, centre + half)]
 
 
 @dataclass
@@ -347,7 +338,7 @@ def metrics_from_episodes(episodes: pd.DataFrame) -> dict:
         out[str(key)] = {
             "episodes": n,
             "success_rate": k / n,
-            "success_rate_ci95": _wilson(k, n),
+            "success_rate_ci95": list(wilson_interval(k, n)),
             "collision_rate": (n - k) / n,
             "collisions": n - k,
             "terminations": {o: int((g["outcome"] == o).sum())
