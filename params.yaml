@@ -146,7 +146,7 @@ controllers:
     clearance_factor: 2.0
     min_time_s: 10.0
   optimal:
-    clearance_factor: 1.001
+    clearance_factor: 1.0001
     fd_step_mps: 0.001
     max_iterations: 20
     replan: false

@@ -204,3 +204,12 @@ def test_no_controller_succeeds_below_the_bound(params, blueprints, name):
     print(f"[measured] {name}: {ok.sum()} of {len(bps)} clear, dv / bound on those "
           f"{np.min(core.dv_cum[ok] / bounds[ok]) if ok.any() else float('nan'):.3f}")
     assert (core.dv_cum[ok] >= bounds[ok]).all()
+
+
+def test_long_horizon_path_takes_the_largest_lever_arm(params, blueprints, monkeypatch):
+    """Beyond the proven-monotone horizon the bound uses the sampled maximum over impulse
+    times; at these horizons that maximum is the t = 0 value, so nothing changes."""
+    bps = blueprints[:5]
+    ref = BD.dv_bounds(params, bps)
+    monkeypatch.setattr(BD, "MONOTONE_HORIZON_S", 100.0)
+    np.testing.assert_allclose(BD.dv_bounds(params, bps), ref, rtol=1e-12)

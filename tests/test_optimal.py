@@ -101,6 +101,9 @@ def test_optimal_clears_100_eval_episodes_above_the_bound(params, eval_bps):
     ok = core.outcome != COLLISION
     assert ok.all(), np.nonzero(~ok)[0]
     assert (core.d_min_ep >= core.r_eff).all()
+    # the plan flies as planned: closest approach = clearance_factor * r_eff to 1e-5
+    cf = params.controllers.optimal.clearance_factor
+    np.testing.assert_allclose(core.d_min_ep / (cf * core.r_eff), 1.0, atol=1e-5)
     assert (core.dv_cum[ok] >= bounds[ok]).all()  # never below the provable bound
     eff = float(np.mean(bounds[ok] / core.dv_cum[ok]))
     print(f"[measured] optimal on 100 eval episodes: dv {core.dv_cum.mean():.4f} m/s, bound "

@@ -5,21 +5,23 @@ At the first decision step (perfect knowledge, like every baseline here) it solv
     minimise |dv|  subject to  |P_j (b_j + M_j dv)| >= d_req   for every threat j,
 
 with b_j the agent-minus-debris position at threat j's TCA on the no-thrust trajectory, P_j
-the projector onto the plane normal to the relative velocity there (so |P_j(.)| is the
-closest approach of the linearised encounter, not merely the distance at the nominal TCA),
-M_j the sensitivity of the agent's position at TCA_j to the planned burn, and
-d_req = clearance_factor * r_eff. M_j comes from `evaluation.bound.linearise`: finite
-differences of the simulator's own propagator, for the burn *as executed*: the delta-v is
-delivered at full thrust over the fewest control steps (the last one throttled), each held
-for the control interval, so M_j = sum_m (dv_m / |dv|) M_j(step m) (a fixed point in the
-schedule, converged in a few iterations).
+the projector onto the plane normal to the relative velocity of the flown trajectory there,
+w_j + N_j dv (so |P_j(.)| is the closest approach of the linearised encounter, not merely
+the distance at the nominal TCA), M_j (N_j) the sensitivity of the agent's position
+(velocity) at TCA_j to the planned burn, and d_req = clearance_factor * r_eff. M_j and N_j
+come from `evaluation.bound.linearise`: finite differences of the simulator's own
+propagator, for the burn *as executed*: the delta-v is delivered at full thrust over the
+fewest control steps (the last one throttled), each held for the control interval, so
+M_j = sum_m (dv_m / |dv|) M_j(step m). Schedule, M_j and the encounter plane depend on the
+solution: sequential linearisation, converged in a few iterations.
 
 Solver: one threat has an exact solution. In the encounter plane the reachable miss is
 c + A dv (c = E^T b, A = E^T M, E a basis of the plane); for a target miss y on the circle
 |y| = d_req the smallest burn is the minimum-norm dv = A^+ (y - c), so the optimum is a 1-D
 minimisation over the angle of y (dense grid + Newton). Several threats: if the single-threat
 optimum of one threat clears all the others it is the global optimum (it solves a relaxation);
-otherwise SLSQP from several starts (every single-threat optimum, scaled), best feasible kept.
+otherwise SLSQP from several starts (every single-threat optimum, their sum, 14 fixed
+directions), best feasible kept.
 
 Then the plan is flown on a copy of the core (the same physics and collision check) through
 the last TCA; if the simulated closest approach falls short of the target, d_req is raised
@@ -51,7 +53,7 @@ _START_DIRECTIONS = [
 ]
 ANGLES = 720
 NEWTON = 8
-MAX_SCHEDULE_ITERS = 6
+MAX_SCHEDULE_ITERS = 12
 
 
 # ----------------------------------------------------------------------------- solver
@@ -214,6 +216,7 @@ class OptimalController(Controller):
         if self.B != core.B:
             self._alloc(core.B)
         slots = np.atleast_1d(np.asarray(slots, dtype=np.int64))
+        horizon = self.params.env.max_steps * core.ctrl_s  # later TCAs cannot collide
         rows = []
         for s in slots:
             self.u[s] = 0.0
@@ -222,7 +225,7 @@ class OptimalController(Controller):
             bp = core.blueprints[s]
             self.handled[s] = set(int(j) for j in bp.threat_index)
             for j, t in zip(bp.threat_index, bp.threat_tca_s):
-                if t > core.t[s]:
+                if core.t[s] < t <= horizon:
                     rows.append((int(s), int(j), float(t)))
         self._plan(core, rows)
 
@@ -263,14 +266,17 @@ class OptimalController(Controller):
         plans = {}
         for s in np.unique(slot_of):
             idx = np.nonzero(slot_of == s)[0]
-            b, w, Ms = lin.b[idx], lin.w[idx], lin.M[idx]  # Ms (k, P, 3, 3)
+            b, w, Ms, Ns = lin.b[idx], lin.w[idx], lin.M[idx], lin.N[idx]  # (k, P, 3, 3)
             weights = np.zeros(P)
             weights[0] = 1.0
             u, sched, saturated = np.zeros(3), np.zeros(0), False
             dv = warm.get(int(s))
             for _ in range(MAX_SCHEDULE_ITERS):
                 Meff = np.einsum("p,kpij->kij", weights, Ms)
-                dv = min_dv(b, w, Meff, d_req[int(s)], x0=dv)
+                # the encounter plane of the flown trajectory: relative velocity w + N dv
+                w_eff = w if dv is None else w + np.einsum("p,kpij,j->ki", weights, Ns, dv)
+                prev = dv
+                dv = min_dv(b, w_eff, Meff, d_req[int(s)], x0=dv)
                 u, sched = burn_schedule(dv, self.cap)
                 saturated = len(sched) > k_avail[int(s)]
                 if saturated:
@@ -280,7 +286,10 @@ class OptimalController(Controller):
                     break  # more steps than linearised: the caller widens and retries
                 new = np.zeros(P)
                 new[:len(sched)] = sched / max(sched.sum(), 1e-300)
-                if len(sched) == 0 or np.allclose(new, weights, rtol=0, atol=1e-12):
+                same_dv = prev is not None and np.linalg.norm(dv - prev) <= 1e-9 * max(
+                    np.linalg.norm(dv), 1e-12)
+                if len(sched) == 0 or (same_dv and np.allclose(new, weights, rtol=0,
+                                                               atol=1e-12)):
                     break
                 weights = new
             plans[int(s)] = (u, sched, saturated)
@@ -301,6 +310,8 @@ class OptimalController(Controller):
         lin = self._linearise(core, rows, k_max)
         plans: dict[int, tuple] = {}
         warm: dict[int, np.ndarray] = {}
+        corrections = dict.fromkeys(slots, 0)
+        d_flown = dict.fromkeys(slots, np.inf)
         todo = list(slots)
         for _ in range(self.cfg.max_iterations):
             sub = [r for r in rows if r[0] in todo]
@@ -315,8 +326,10 @@ class OptimalController(Controller):
             d_sim = self._rollout(core, rows, {s: plans[s] for s in todo})
             again = []
             for s in todo:
+                d_flown[s] = d_sim[s]
                 if d_sim[s] < accept[s] and not plans[s][2]:
                     d_req[s] += target[s] - d_sim[s]  # raise the target by the shortfall
+                    corrections[s] += 1
                     again.append(s)
             if not again:
                 break
@@ -325,13 +338,14 @@ class OptimalController(Controller):
             u, sched, saturated = plans[s]
             self.u[s], self.sched[s], self.start[s] = u, sched, core.steps[s]
             self.last_plan[s] = {"dv_mps": float(sched.sum()), "steps": len(sched),
-                                 "d_req_m": d_req[s], "saturated": saturated}
+                                 "d_req_m": d_req[s], "saturated": saturated,
+                                 "corrections": corrections[s], "d_sim_m": d_flown[s]}
 
     @staticmethod
     def _subset(lin, rows, sub):
         want = set(sub)
         keep = np.array([r in want for r in rows])
-        return type(lin)(b=lin.b[keep], w=lin.w[keep], M=lin.M[keep])
+        return type(lin)(b=lin.b[keep], w=lin.w[keep], M=lin.M[keep], N=lin.N[keep])
 
     def _rollout(self, core, rows, plans) -> dict[int, float]:
         """Fly the plans on a copy of the core; closest approach to each slot's threats."""

@@ -73,12 +73,14 @@ class Linearisation:
     w: (n, 3) agent minus debris velocity there; M: (n, P, 3, 3), M[:, p] the derivative of
     the agent's position at the TCA with respect to the p-th perturbation (impulses first, in
     the order of `impulse_steps`, then burns held over the control steps `held_steps`; a held
-    burn's derivative is per unit of delivered delta-v).
+    burn's derivative is per unit of delivered delta-v); N: (n, P, 3, 3) the same for the
+    agent's velocity at the TCA.
     """
 
     b: np.ndarray
     w: np.ndarray
     M: np.ndarray
+    N: np.ndarray
 
 
 def _hermite(r0, v0, r1, v1, s, dt):
@@ -122,7 +124,8 @@ def linearise(
     n = len(ar)
     P = len(impulse_steps) + len(held_steps)
     if n == 0:
-        return Linearisation(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, P, 3, 3)))
+        return Linearisation(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, P, 3, 3)),
+                             np.zeros((0, P, 3, 3)))
     t0 = np.asarray(t0_s, float).reshape(n)
     tca = np.asarray(tca_s, float).reshape(n)
     tau = (tca - t0) / dt
@@ -175,8 +178,8 @@ def linearise(
     w = pv[:, 1] - pv[:, 0]
     # column k of M[:, p]: response to a unit perturbation along axis k
     diff = (pr[:, 2:] - pr[:, 1:2]).reshape(n, P, 3, 3) / h  # (n, P, k, i)
-    M = np.swapaxes(diff, -1, -2)
-    return Linearisation(b=b, w=w, M=M)
+    diffv = (pv[:, 2:] - pv[:, 1:2]).reshape(n, P, 3, 3) / h
+    return Linearisation(b=b, w=w, M=np.swapaxes(diff, -1, -2), N=np.swapaxes(diffv, -1, -2))
 
 
 # ----------------------------------------------------------------------------- blueprints
