@@ -10,7 +10,7 @@ physics:
   moon: true
   ephemeris: builtin
   ephemeris_grid_s: 1800.0
-  thrust_frame: eci
+  thrust_frame: rtn
   max_thrust_mps2: 0.15
   isp_s: 300.0
 tle:

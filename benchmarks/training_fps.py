@@ -9,8 +9,13 @@ Reported per run: fps (timesteps / wall time of learn()), the env's own time (st
 timed by a wrapper), the train() time and the rest (policy inference, rollout buffer,
 callbacks). env_overhead = 1 - fps_ours / fps_dummy (target < 25 %); env_share = env time /
 wall time of our run. Our env runs the first curriculum stage (training starts there).
-PPO's target_kl early stopping can end an update early in one run and not the other;
-`epochs_run` shows how many epochs each run's updates actually did.
+
+PPO's target_kl early stopping ends an update after a data-dependent number of epochs (on
+the dummy's all-zero data it stopped after 12 of 30 epochs, on ours it ran all 30), which
+would make the dummy look cheaper for a reason that has nothing to do with the env. The
+headline comparison (`matched_epochs`) therefore runs both with target_kl off, i.e. exactly
+n_epochs per update and identical gradient work; `paper_target_kl` repeats the pair with
+the params' target_kl for reference. `epochs_run` records what each run did.
 
     python benchmarks/training_fps.py [--steps 49152] [--params params.yaml]
 -> benchmarks/results/training_fps.json
@@ -110,6 +115,12 @@ class TimedVecEnv(VecEnvWrapper):
         return out
 
 
+def with_target_kl(params, target_kl):
+    ppo_cfg = params.training.ppo.model_copy(update={"target_kl": target_kl})
+    training = params.training.model_copy(update={"ppo": ppo_cfg})
+    return params.model_copy(update={"training": training})
+
+
 def measure(params, env, steps: int) -> dict:
     cfg = params.training.ppo
     common.seed_everything(cfg.seed, params.training.torch_threads)
@@ -162,20 +173,30 @@ def main() -> None:
     dummy_env = DummyVecEnv(cfg.n_envs, ours_env.observation_space, ours_env.action_space,
                             params.env.max_steps)
 
-    ours = measure(params, ours_env, steps)
-    print(f"ours : {ours['fps']:7.1f} fps  env {ours['env_share']:.1%} of wall, "
-          f"train {ours['train_share']:.1%}", flush=True)
-    dummy = measure(params, dummy_env, steps)
-    print(f"dummy: {dummy['fps']:7.1f} fps  train {dummy['train_share']:.1%}", flush=True)
-    overhead = 1.0 - ours["fps"] / dummy["fps"]
+    pairs = {}
+    for label, kl in (("matched_epochs", None), ("paper_target_kl", cfg.target_kl)):
+        p = with_target_kl(params, kl)
+        ours_env.seed(common.env_seed(params))
+        ours = measure(p, ours_env, steps)
+        dummy = measure(p, dummy_env, steps)
+        pairs[label] = {"target_kl": kl, "ours": ours, "dummy": dummy,
+                        "env_overhead": 1.0 - ours["fps"] / dummy["fps"]}
+        print(f"[{label}] ours {ours['fps']:7.1f} fps (env {ours['env_share']:.1%} of wall, "
+              f"train {ours['train_share']:.1%}, {ours['epochs_run']} epochs) | dummy "
+              f"{dummy['fps']:7.1f} fps ({dummy['epochs_run']} epochs) | overhead "
+              f"{pairs[label]['env_overhead']:.1%}", flush=True)
+    head = pairs["matched_epochs"]
+    overhead = head["env_overhead"]
     result = {
         "benchmark": "ppo_training_fps",
         "steps_per_run": steps,
-        "ours": ours,
-        "dummy": dummy,
+        "fps_ours": head["ours"]["fps"],
+        "fps_dummy": head["dummy"]["fps"],
         "env_overhead": overhead,
+        "env_share_of_wall": head["ours"]["env_share"],
         "env_overhead_target": 0.25,
         "meets_target": bool(overhead < 0.25),
+        "runs": pairs,
         "env_stage": cur.phases[0].name,
         "obs_dim": int(ours_env.observation_space.shape[0]),
         "n_envs": cfg.n_envs,

@@ -18,7 +18,7 @@ R_EFF = 60.0
 
 @pytest.fixture(scope="module")
 def params():
-    return make_params({"env": {"max_steps": 40}})
+    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +128,8 @@ def test_bound_positive_on_collision_courses_zero_when_clear(params, blueprints)
 
 
 def test_threats_beyond_the_episode_do_not_count(params, blueprints):
-    short = make_params({"env": {"max_steps": 10}})  # TCAs are 170-220 s: after the end
+    # TCAs are 170-220 s: after the end
+    short = make_params({"env": {"max_steps": 10}, "physics": {"thrust_frame": "eci"}})
     assert (BD.dv_bounds(short, blueprints[:5]) == 0.0).all()
 
 

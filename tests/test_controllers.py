@@ -29,7 +29,7 @@ R_HAT, T_HAT, N_HAT = np.eye(3)  # RTN axes at TCA
 
 @pytest.fixture(scope="module")
 def params():
-    return make_params({"env": {"max_steps": 40}})
+    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
 
 
 def encounter(p, direction_rtn, speed, tca_s, miss_rtn=(0.0, 0.0, 0.0), extra=()) -> Blueprint:
@@ -127,7 +127,9 @@ def test_head_on_impulsive_first_burn_perpendicular_with_planned_magnitude(param
     assert a @ (r + v * t_star) <= 0.0
 
 
-def test_impulsive_holds_the_burn_for_ceil_t_star_over_dt(params):
+def test_impulsive_holds_the_burn_for_ceil_t_star_over_dt():
+    # ECI commands: the held burn is the same action vector at every step
+    params = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
     bp = encounter(params, *HEAD_ON)
     core = BatchedCore(params, 1, "eval", capacity=1)
     core.load([0], [bp])
@@ -263,7 +265,7 @@ def test_rule_based_ignores_padding_and_receding_objects(params):
 
 
 def test_rtn_thrust_frame_is_the_same_physical_burn():
-    p_eci = make_params({"env": {"max_steps": 40}})
+    p_eci = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
     p_rtn = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "rtn"}})
     bp = encounter(p_eci, R_HAT, 100.0, 300.0, miss_rtn=(0.0, 0.0, 20.0))
     for cls in (RuleBasedController, ImpulsiveController):
@@ -282,7 +284,7 @@ def test_rtn_thrust_frame_is_the_same_physical_burn():
 # --------------------------------------------------------------------------- (c), (d) sample
 @pytest.fixture(scope="module")
 def eval_sample():
-    p = make_params({"env": {"max_steps": 30}})
+    p = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"}})
     return p, ScenarioGenerator(p).build_split("eval", 50)
 
 

@@ -205,3 +205,20 @@ def test_set_stage_applies_to_next_reset(params):
     env.set_stage(debris_radius_m=25.0, collision_probability=0.0, name="basic")
     env.reset(seed=2)
     assert env.blueprint.debris_radius_m == 25.0 and not env.blueprint.collision_course
+
+
+def test_cumulative_penalty_totals_the_budget_overrun(params):
+    """The episode's cumulative penalty is c_sum (total dv - v_soft)^1.3, charged as spent."""
+    bp = _blueprint(np.zeros((0, 3)), np.zeros((0, 3)))
+    core = BatchedCore(params, 1, "train")
+    core.load([0], [bp])
+    total = 0.0
+    for k in range(25):
+        res = core.step(np.array([[1.0, 0.0, 0.0]]) if k < 20 else np.zeros((1, 3)))
+        total += res.components["cumulative_penalty"][0]
+        if k >= 20:  # coasting after the overrun costs nothing more
+            assert res.components["cumulative_penalty"][0] == 0.0
+    rc, c = params.reward, params.reward.train
+    expect = -c.cumulative * (core.dv_cum[0] - rc.soft_dv_budget_mps) ** rc.cumulative_exponent
+    assert core.dv_cum[0] == pytest.approx(30.0)
+    assert total == pytest.approx(expect, rel=1e-9)

@@ -38,7 +38,7 @@ def run(params, bps, ctrl=None):
 
 @pytest.fixture(scope="module")
 def params():
-    return make_params({"env": {"max_steps": 40}})
+    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +119,7 @@ def test_optimal_clears_100_eval_episodes_above_the_bound(params, eval_bps):
 
 def test_rtn_thrust_frame_flies_the_same_burn(eval_bps):
     bps = eval_bps[:15]
-    eci = make_params({"env": {"max_steps": 30}})
+    eci = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"}})
     rtn = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "rtn"}})
     c1, _ = run(eci, bps)
     c2, _ = run(rtn, bps)
@@ -131,7 +131,7 @@ def test_rtn_thrust_frame_flies_the_same_burn(eval_bps):
 def test_several_threats_and_multi_step_burns():
     p = make_params({
         "env": {"max_steps": 60},
-        "physics": {"max_thrust_mps2": 0.01},  # 0.1 m/s per step: burns of 2-6 steps
+        "physics": {"max_thrust_mps2": 0.01, "thrust_frame": "eci"},  # burns of 2-6 steps
         "scenario": {"collision": {"n_threats": [2, 3], "ttc_steps": [25, 50]}},
     })
     bps = ScenarioGenerator(p).build_split("eval", 20)
@@ -155,7 +155,7 @@ def test_replan_catches_an_object_missing_from_the_threat_list(eval_bps):
     hidden = [bp.replace(threat_index=np.zeros(0, np.int64), threat_tca_s=np.zeros(0),
                          threat_miss_m=np.zeros((0, 3)), threat_rel_speed_mps=np.zeros(0))
               for bp in eval_bps[:10]]
-    p = make_params({"env": {"max_steps": 30}})
+    p = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"}})
     core, _ = run(p, hidden)
     assert (core.outcome == COLLISION).all()  # coasts: nothing is listed as a threat
     p = make_params({"env": {"max_steps": 30}, "controllers": {"optimal": {"replan": True}}})
@@ -177,3 +177,17 @@ def test_registry_and_partial_reset(params, eval_bps):
     a = ctrl.act(core)
     np.testing.assert_allclose(a[2], first[2])
     assert (a[[0, 1, 3]] == 0).all()
+
+
+def test_multi_step_burns_in_the_rtn_frame_stay_unclipped_and_clear():
+    p = make_params({
+        "env": {"max_steps": 60},
+        "physics": {"max_thrust_mps2": 0.01, "thrust_frame": "rtn"},
+        "scenario": {"collision": {"n_threats": [2, 3], "ttc_steps": [25, 50]}},
+    })
+    bps = ScenarioGenerator(p).build_split("eval", 20)
+    core, actions = run(p, bps)
+    assert (core.outcome != COLLISION).all()
+    assert (core.dv_cum >= dv_bounds(p, bps)).all()
+    assert np.linalg.norm(actions, axis=-1).max() <= 1.0 + 1e-12  # inside the ball: no clip
+    assert ((np.linalg.norm(actions, axis=-1) > 0).sum(axis=0)).max() > 1

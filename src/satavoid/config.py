@@ -48,7 +48,9 @@ class PhysicsConfig(_Model):
     moon: bool = True
     ephemeris: str = "builtin"
     ephemeris_grid_s: PosFloat = 1800.0
-    thrust_frame: Literal["eci", "rtn"] = "eci"
+    # rtn: the `relative` observation is agent-centred RTN, so actions share its frame (an
+    # ECI action would need the orbit angle, which that observation does not carry)
+    thrust_frame: Literal["eci", "rtn"] = "rtn"
     max_thrust_mps2: PosFloat = 0.15
     isp_s: PosFloat = 300.0
 

@@ -288,14 +288,18 @@ def thrust_and_fuel(
     max_thrust_mps2: float,
     interval_s: float,
     isp_s: float,
+    basis: np.ndarray | None = None,
 ):
     """Paper Algorithm 3, batched: a = clip(action, -1, 1) * max_thrust held over interval_s.
 
     dv = |a| interval, m_used = m (1 - exp(-dv / (Isp g0))). A burn larger than the fuel left
-    allows is scaled down to exactly the remaining fuel. Returns (acc (B, 3), dv (B,),
-    fuel_used (B,)).
+    allows is scaled down to exactly the remaining fuel. The clip applies in the commanded
+    frame; with `basis` (B, 3, 3) (rows: that frame's unit vectors in ECI) the acceleration is
+    rotated to ECI after it. Returns (acc (B, 3) ECI, dv (B,), fuel_used (B,)).
     """
     a = np.clip(action, -1.0, 1.0) * max_thrust_mps2
+    if basis is not None:  # action given in a local frame (rows of `basis`, e.g. RTN)
+        a = np.einsum("bij,bi->bj", basis, a)
     dv = np.linalg.norm(a, axis=-1) * interval_s
     ve = isp_s * C.G0_MPS2
     dry = np.maximum(mass_kg - fuel_kg, 1e-12)

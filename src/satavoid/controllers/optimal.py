@@ -176,17 +176,20 @@ def min_dv(b: np.ndarray, w: np.ndarray, M: np.ndarray, d_req: float,
     return best
 
 
-def burn_schedule(dv: np.ndarray, cap_axis_mps: float) -> tuple[np.ndarray, np.ndarray]:
+def burn_schedule(dv: np.ndarray, cap_axis_mps: float, box: bool = True
+                  ) -> tuple[np.ndarray, np.ndarray]:
     """(unit direction (3,), per-step delta-v (k,)): full steps at max thrust, last partial.
 
-    The env clips each action component to [-1, 1], so along direction u one step delivers
-    at most cap_axis / max|u_i|.
+    The env clips each action component to [-1, 1] in the commanded frame. With ECI commands
+    (box=True) a step along u delivers at most cap_axis / max|u_i|. With RTN commands the box
+    turns with the orbit during a burn, so the frame-free ball |a| <= cap_axis is used
+    (box=False): never clipped, in any frame.
     """
     n = float(np.linalg.norm(dv))
     if n <= 0.0:
         return np.zeros(3), np.zeros(0)
     u = dv / n
-    cap = cap_axis_mps / float(np.max(np.abs(u)))
+    cap = cap_axis_mps / float(np.max(np.abs(u))) if box else cap_axis_mps
     k = max(int(math.ceil(n / cap - 1e-12)), 1)
     steps = np.full(k, cap)
     steps[-1] = n - cap * (k - 1)
@@ -201,6 +204,7 @@ class OptimalController(Controller):
         self.params = params
         self.cfg = params.controllers.optimal
         self.cap = params.physics.max_thrust_mps2 * params.physics.control_interval_s
+        self.box = params.physics.thrust_frame == "eci"
         self.B = 0
         self.last_plan: dict[int, dict] = {}
 
@@ -277,10 +281,11 @@ class OptimalController(Controller):
                 w_eff = w if dv is None else w + np.einsum("p,kpij,j->ki", weights, Ns, dv)
                 prev = dv
                 dv = min_dv(b, w_eff, Meff, d_req[int(s)], x0=dv)
-                u, sched = burn_schedule(dv, self.cap)
+                u, sched = burn_schedule(dv, self.cap, self.box)
                 saturated = len(sched) > k_avail[int(s)]
                 if saturated:
-                    full = self.cap / max(float(np.max(np.abs(u))), 1e-300)
+                    full = (self.cap / max(float(np.max(np.abs(u))), 1e-300) if self.box
+                            else self.cap)
                     sched = np.full(k_avail[int(s)], full)
                 if len(sched) > P:
                     break  # more steps than linearised: the caller widens and retries

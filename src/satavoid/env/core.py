@@ -204,13 +204,9 @@ class BatchedCore:
         a = np.clip(a, -1.0, 1.0)
         active = self.active.copy()
         ph = self.params.physics
-        if ph.thrust_frame == "rtn":
-            basis = D.rtn_basis(self.agent_r, self.agent_v)
-            a_cmd = np.einsum("bij,bi->bj", basis, a)
-        else:
-            a_cmd = a
-        acc, dv, used = D.thrust_and_fuel(a_cmd, self.mass, self.fuel, ph.max_thrust_mps2,
-                                          self.ctrl_s, ph.isp_s)
+        basis = D.rtn_basis(self.agent_r, self.agent_v) if ph.thrust_frame == "rtn" else None
+        acc, dv, used = D.thrust_and_fuel(a, self.mass, self.fuel, ph.max_thrust_mps2,
+                                          self.ctrl_s, ph.isp_s, basis=basis)
         acc[~active] = 0.0
         dv = np.where(active, dv, 0.0)
         used = np.where(active, used, 0.0)

@@ -9,10 +9,18 @@ Per step, with d_coll = r_eff and d_safe = d_coll + B (B = reward.safety_buffer_
   closing             + 0.5 max(0, (v_prev - v) / max(v_prev, 1e-6)), only while v_prev > 0
   delta_v_penalty     - (c1 dv + c2 dv^2) (0.6 if d_t <= d_safe else 1)
                       - 1[dv > 0.2] p_large (dv - 0.2)^2 - 1[dv < 0.25] lambda_smooth |da|^2
-  cumulative_penalty  - 1[sum dv > v_soft] c_sum (sum dv - v_soft)^1.3
+  cumulative_penalty  - c_sum [phi(sum dv after the step) - phi(sum dv before it)],
+                      phi(x) = max(x - v_soft, 0)^1.3
   milestone           + R_mile every 100 steps
-Resolution (not in the paper): the closing term is applied only while the object was
-approaching (v_prev > 0); for a receding object the paper's formula divides by 1e-6.
+Resolutions (not in the paper):
+- the closing term is applied only while the object was approaching (v_prev > 0); for a
+  receding object the paper's formula divides by 1e-6.
+- the cumulative penalty is charged as the increment of c_sum (sum dv - v_soft)^1.3, so an
+  episode pays c_sum (total dv - v_soft)^1.3 in all. Charged in full at every step while the
+  budget is exceeded (the paper's literal reading), it makes every later step cost more than
+  a collision: learners then end episodes on purpose (dumping fuel or colliding). Measured:
+  a PPO run with the literal reading burned all 300 kg of fuel (1,049 m/s) in every
+  training episode.
 """
 
 from __future__ import annotations
@@ -75,9 +83,10 @@ def compute_reward(
     over = dv - rc.large_burn_threshold_mps
     dv_cost = dv_cost + np.where(over > 0, coef.large_burn * over**2, 0.0)
     dv_cost = dv_cost + np.where(dv < rc.smooth_threshold_mps, coef.smoothness * da2, 0.0)
-    excess = dv_cum - rc.soft_dv_budget_mps
-    cumulative = -np.where(excess > 0, coef.cumulative * np.maximum(excess, 0.0)
-                           ** rc.cumulative_exponent, 0.0)
+    def phi(x):
+        return np.maximum(x - rc.soft_dv_budget_mps, 0.0) ** rc.cumulative_exponent
+
+    cumulative = -coef.cumulative * (phi(dv_cum) - phi(dv_cum - dv))
     milestone = np.where(step % rc.milestone_every == 0, coef.milestone, 0.0)
     comps = {
         "survival": np.where(ok, coef.survival, 0.0),
