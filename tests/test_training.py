@@ -255,3 +255,17 @@ def test_mlflow_run_has_tags_metrics_and_artifacts(ppo_ref, params):
         "model/model.zip"}
     assert {a.path for a in client.list_artifacts(ppo_ref.run_id, "config")} == {
         "config/params.json", "config/params.yaml"}
+
+
+def test_clearing_the_work_dir_spares_foreign_files(tmp_path):
+    work = tmp_path / "work"
+    (work / "ckpt-000000000512").mkdir(parents=True)
+    (work / "ckpt-000000000512" / "state.pkl").write_bytes(b"x")
+    (work / "latest.json").write_text("{}")
+    (work / "best.zip").write_bytes(b"x")
+    (work / "notes.txt").write_text("mine")
+    common._clear_work_dir(work)
+    assert sorted(p.name for p in work.iterdir()) == ["notes.txt"]
+    (work / "notes.txt").unlink()
+    common._clear_work_dir(work)
+    assert not work.exists()

@@ -48,7 +48,9 @@ Resume (`CheckpointCallback`, `find_checkpoint`): every training.checkpoint_ever
   A later run with the same params hash resumes from it and reproduces the uninterrupted
   run exactly; another hash starts fresh. The resumed run is a new MLflow run (tag
   resumed_from_run_id) into which the earlier part's time series are re-logged. A completed
-  run deletes the working directory.
+  run deletes its checkpoints (and the working directory when nothing else is left in it;
+  TensorBoard logs, when on, are kept in <work dir>/tensorboard/). Exact resumption assumes
+  the same code, torch_threads and machine, like every other reproducibility claim here.
 
 Outputs are written only when training completes, each atomically (temporary file, then
 os.replace); the contract files of an earlier run are removed when a run starts, so
@@ -624,6 +626,22 @@ def _clear_outputs(out_dir: Path) -> None:
             f.unlink()
 
 
+def _clear_work_dir(work_dir: Path) -> None:
+    """Remove what run_training put in work_dir (never anything else; TensorBoard logs stay)."""
+    if not work_dir.exists():
+        return
+    for d in [*work_dir.glob("ckpt-*"), *work_dir.glob(".ckpt-*.tmp")]:
+        shutil.rmtree(d, ignore_errors=True)
+    for name in (LATEST, "best.zip", "final.zip"):
+        (work_dir / name).unlink(missing_ok=True)
+    for f in work_dir.glob(".*.tmp-*"):
+        f.unlink(missing_ok=True)
+    try:
+        work_dir.rmdir()  # only if now empty
+    except OSError:
+        pass
+
+
 def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = None,
                  work_dir: str | Path | None = None, resume: bool = True,
                  callbacks: Sequence[BaseCallback] = (), verbose: bool = True) -> TrainResult:
@@ -641,8 +659,8 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
 
     seed_everything(cfg.seed, tr.torch_threads)
     ckpt = find_checkpoint(work_dir, params, algo) if resume else None
-    if ckpt is None and work_dir.exists():
-        shutil.rmtree(work_dir)
+    if ckpt is None:
+        _clear_work_dir(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     _clear_outputs(out_dir)
     best_path = work_dir / "best.zip"
@@ -778,7 +796,7 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
                                 name.endswith(".zip") else None)
         run_id = run.info.run_id
 
-    shutil.rmtree(work_dir, ignore_errors=True)
+    _clear_work_dir(work_dir)
     if verbose:
         print(f"[{algo}] done: {t_final} steps in {wall:.0f} s; {which} checkpoint "
               f"(t={chosen['timesteps']}) success={chosen['success_rate']:.3f} "
