@@ -95,6 +95,7 @@ env:
   observation: relative
   obs_debris: 100
   station_keeping_tolerance_m: 50000.0
+  threat_horizon_s: 3600.0
   position_scale_m: 100000.0
   velocity_scale_mps: 1000.0
 reward:
@@ -167,6 +168,8 @@ training:
     collision_probability: 1.0
     debris_radius_m: 100.0
   eval_every_steps: 20000
+  reward_scale: 0.01
+  max_episode_steps: null
   validation_episodes: 50
   torch_threads: 1
   use_checkpoint: best

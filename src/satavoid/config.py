@@ -194,6 +194,7 @@ class EnvConfig(_Model):
     observation: Literal["relative", "paper"] = "relative"
     obs_debris: PosInt = 100
     station_keeping_tolerance_m: PosFloat = 50_000.0
+    threat_horizon_s: PosFloat = 3600.0  # observation: approaching objects ranked by miss
     position_scale_m: PosFloat = 100_000.0
     velocity_scale_mps: PosFloat = 1000.0
 
@@ -342,6 +343,12 @@ class TrainingConfig(_Model):
                         debris_radius_m=100.0),
     )
     eval_every_steps: PosInt = 20_000
+    # the learner sees reward * reward_scale (returns of O(1e3) leave PPO's value head with
+    # explained variance 0); logged rewards and metrics stay unscaled
+    reward_scale: PosFloat = 0.01
+    # training episodes end after this many control steps (None: env.max_steps); validation
+    # and evaluation always run env.max_steps
+    max_episode_steps: PosInt | None = None
     validation_episodes: PosInt = 50
     torch_threads: PosInt = 1
     use_checkpoint: Literal["best", "final"] = "best"

@@ -2,10 +2,12 @@
 
 `paper`: agent ECI position / R_GEO, velocity / v_GEO, fuel fraction, then up to
   env.obs_debris debris ECI positions / R_GEO (zero padded), as the paper has it.
-`relative` (default): per debris slot, sorted by threat (approaching objects by projected
-  miss distance first, then the rest by distance), the agent-centred RTN relative position
-  and velocity, log projected miss, time to closest approach and a mask bit; plus fuel
-  fraction, offset (position, velocity) from the nominal slot in RTN, and elapsed time.
+`relative` (default): per debris slot, sorted by threat (objects approaching within
+  env.threat_horizon_s by projected miss distance first, then the rest by distance): the
+  agent-centred RTN relative position and velocity, the projected miss vector (RTN, in
+  units of 10 r_eff: the direction to move away from), log projected miss, time to closest
+  approach and a mask bit; plus fuel fraction and the offset (position, velocity) from the
+  nominal slot in RTN. No clock: the episode length is no part of what a policy should use.
 """
 
 from __future__ import annotations
@@ -17,8 +19,9 @@ from satavoid.astro.dynamics import rtn_basis
 
 CLIP = 10.0
 V_GEO_MPS = float(np.sqrt(C.MU_EARTH_M3PS2 / C.R_GEO_M))
-SLOT_FEATURES = 9
-GLOBAL_FEATURES = 8
+SLOT_FEATURES = 12
+GLOBAL_FEATURES = 7
+MISS_SCALE_REFF = 10.0
 TCA_SCALE_S = 1000.0
 OFFSET_SCALE_M = 10_000.0
 OFFSET_V_SCALE_MPS = 1.0
@@ -57,7 +60,7 @@ def observe(core) -> np.ndarray:
 
     rel_r, rel_v = core.relative()
     d, t_star, miss, _ = threat_geometry(rel_r, rel_v, core.mask)
-    horizon = p.env.max_steps * core.ctrl_s
+    horizon = p.env.threat_horizon_s
     order = threat_order(d, t_star, miss, horizon)
     basis = rtn_basis(core.agent_r, core.agent_v)  # (B, 3, 3)
     rr = np.einsum("bij,bnj->bni", basis, rel_r) / p.env.position_scale_m
@@ -65,8 +68,11 @@ def observe(core) -> np.ndarray:
     r_eff = core.r_eff[:, None]
     lmiss = np.log10(1.0 + np.where(np.isfinite(miss), miss, 1e12) / r_eff) / 3.0
     tca = np.minimum(t_star, horizon) / TCA_SCALE_S
+    miss_vec = rel_r + rel_v * t_star[..., None]
+    mv = np.einsum("bij,bnj->bni", basis, miss_vec) / (MISS_SCALE_REFF * r_eff[..., None])
     slots = np.concatenate(
-        [rr, rv, lmiss[..., None], tca[..., None], core.mask[..., None].astype(float)], axis=-1
+        [rr, rv, mv, lmiss[..., None], tca[..., None], core.mask[..., None].astype(float)],
+        axis=-1,
     )
     slots = np.where(core.mask[..., None], slots, 0.0)
     slots = np.take_along_axis(slots, order[..., None], axis=1)
@@ -75,6 +81,5 @@ def observe(core) -> np.ndarray:
     nb = rtn_basis(core.nominal_r, core.nominal_v)
     out[:, 1:4] = np.einsum("bij,bj->bi", nb, core.agent_r - core.nominal_r) / OFFSET_SCALE_M
     out[:, 4:7] = np.einsum("bij,bj->bi", nb, core.agent_v - core.nominal_v) / OFFSET_V_SCALE_MPS
-    out[:, 7] = core.steps / p.env.max_steps
     out[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES * core.N] = slots.reshape(B, -1)
     return np.clip(out, -CLIP, CLIP).astype(np.float32)

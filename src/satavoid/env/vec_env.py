@@ -22,8 +22,10 @@ from satavoid.scenario.generator import ScenarioGenerator, Stage
 
 class SatAvoidVecEnv(VecEnv):
     def __init__(self, params: Params, n_envs: int, reward_set: str = "train",
-                 split: str = "train", seed: int | None = None, stage: Stage | None = None):
+                 split: str = "train", seed: int | None = None, stage: Stage | None = None,
+                 reward_scale: float = 1.0):
         self.params = params
+        self.reward_scale = float(reward_scale)  # what the learner sees; infos stay unscaled
         self.core = BatchedCore(params, n_envs, reward_set)
         self.generator = ScenarioGenerator(params)
         self.split = split
@@ -94,7 +96,7 @@ class SatAvoidVecEnv(VecEnv):
             self._ret[idx] = 0
             self._len[idx] = 0
             obs = observe(self.core)
-        return obs, res.reward.astype(np.float32), done, infos
+        return obs, (res.reward * self.reward_scale).astype(np.float32), done, infos
 
     def close(self) -> None:
         pass
