@@ -316,13 +316,27 @@ def thrust_and_fuel(
 
 
 # ----------------------------------------------------------------------------- geometry
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (np.cross costs ~60 us on small arrays; this ~5 us)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
+
+
 def rtn_basis(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rows (R, T, N) of the radial / along-track / cross-track frame, shape (..., 3, 3)."""
-    rh = r / np.linalg.norm(r, axis=-1, keepdims=True)
-    n = np.cross(r, v)
-    nh = n / np.linalg.norm(n, axis=-1, keepdims=True)
-    th = np.cross(nh, rh)
-    return np.stack([rh, th, nh], axis=-2)
+    r = np.asarray(r, float)
+    v = np.asarray(v, float)
+    rh = r / np.sqrt(np.sum(r * r, axis=-1, keepdims=True))
+    n = _cross(r, v)
+    nh = n / np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
+    out = np.empty(rh.shape[:-1] + (3, 3))
+    out[..., 0, :] = rh
+    out[..., 1, :] = _cross(nh, rh)
+    out[..., 2, :] = nh
+    return out
 
 
 @njit(cache=True)

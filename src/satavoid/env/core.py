@@ -106,6 +106,7 @@ class BatchedCore:
         self.prev_closing = np.zeros(B)
         self.d_min_ep = np.full(B, np.inf)
         self.blueprints: list[Blueprint | None] = [None] * B
+        self._geom = None
 
     # ------------------------------------------------------------------ loading
     def load(self, slots, blueprints: list[Blueprint]) -> None:
@@ -144,6 +145,7 @@ class BatchedCore:
         self.outcome[slots] = RUNNING
         self.prev_action[slots] = 0.0
         self.d_min_ep[slots] = np.inf
+        self._geom = None
         _, _, _, closing = self.geometry()
         self.prev_closing[slots] = self._nearest_closing(closing)[slots]
 
@@ -181,8 +183,16 @@ class BatchedCore:
         return self.debris_r - self.agent_r[:, None], self.debris_v - self.agent_v[:, None]
 
     def geometry(self):
-        rel_r, rel_v = self.relative()
-        return threat_geometry(rel_r, rel_v, self.mask)
+        """(d, t_star, miss, closing) per debris for the current state (see threat_geometry)."""
+        return self.geometry_full()[2:]
+
+    def geometry_full(self):
+        """(rel_r, rel_v, d, t_star, miss, closing), computed once per state: step() and
+        load() are the only mutators and drop the cached value."""
+        if self._geom is None:
+            rel_r, rel_v = self.relative()
+            self._geom = (rel_r, rel_v, *threat_geometry(rel_r, rel_v, self.mask))
+        return self._geom
 
     def _nearest_closing(self, closing, d=None):
         if d is None:
@@ -226,6 +236,7 @@ class BatchedCore:
             d, _ = D.segment_min_distance(p0, w0, p1, w1, self.dt_s)
             np.minimum(dmin, d, out=dmin)
             t_sub = np.where(active, t_sub + self.dt_s, t_sub)
+        self._geom = None
         self.t = t_sub
         self.steps = self.steps + active
         self.mass = self.mass - used

@@ -56,10 +56,7 @@ def observe(core) -> np.ndarray:
         out[:, 7:7 + 3 * core.N] = deb.reshape(B, -1)
         return np.clip(out, -CLIP, CLIP).astype(np.float32)
 
-    from satavoid.env.core import threat_geometry
-
-    rel_r, rel_v = core.relative()
-    d, t_star, miss, _ = threat_geometry(rel_r, rel_v, core.mask)
+    rel_r, rel_v, d, t_star, miss, _ = core.geometry_full()
     horizon = p.env.threat_horizon_s
     order = threat_order(d, t_star, miss, horizon)
     basis = rtn_basis(core.agent_r, core.agent_v)  # (B, 3, 3)
