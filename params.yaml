@@ -195,6 +195,7 @@ training:
     gae_lambda: 0.95
     clip_range: 0.2
     target_kl: 0.01
+    log_std_init: 0.0
     seed: 7
   dqn:
     total_timesteps: 1000000

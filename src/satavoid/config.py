@@ -310,6 +310,7 @@ class PPOConfig(_Model):
     gae_lambda: Annotated[float, Field(gt=0, le=1)] = 0.95
     clip_range: PosFloat = 0.2
     target_kl: PosFloat | None = 0.01
+    log_std_init: float = 0.0  # SB3's default (the paper does not say)
     seed: Seed = 7
 
 
