@@ -52,6 +52,9 @@ stages:
       - training.torch_threads
       - training.use_checkpoint
       - training.tensorboard
+      - training.reward_scale
+      - training.max_episode_steps
+      - training.env_seed
       - training.ppo
     outs:
       - models/ppo
@@ -77,6 +80,9 @@ stages:
       - training.torch_threads
       - training.use_checkpoint
       - training.tensorboard
+      - training.reward_scale
+      - training.max_episode_steps
+      - training.env_seed
       - training.dqn
     outs:
       - models/dqn
