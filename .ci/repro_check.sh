@@ -18,7 +18,6 @@ for run in a b; do
   t0=$(date +%s)
   dvc repro --force --no-run-cache
   echo "   run $run: dvc repro took $(( $(date +%s) - t0 )) s"
-  status=$(dvc status --quiet 2>&1 || true)
   dvc status
   if ! dvc status --quiet; then echo "FAIL: dvc status not clean after repro"; exit 1; fi
   cd "$root"

@@ -59,22 +59,11 @@ class SatAvoidVecEnv(VecEnv):
         return [self._seed] * self.num_envs
 
     def reset(self):
-        if self._seed_pending is not None:  # set by VecEnv.seed() in SB3 >= 2.2
-            self.seed(self._seed_pending)
-            self._seed_pending = None
         bps = [self._draw(i) for i in range(self.num_envs)]
         self.core.load(np.arange(self.num_envs), bps)
         self._ret[:] = 0
         self._len[:] = 0
         return observe(self.core)
-
-    @property
-    def _seed_pending(self):
-        return getattr(self, "_pending", None)
-
-    @_seed_pending.setter
-    def _seed_pending(self, value):
-        self._pending = value
 
     def step_async(self, actions) -> None:
         self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 3)

@@ -109,14 +109,14 @@ class ScenarioGenerator:
 
     # ------------------------------------------------------------------ internals
     def _propagate(self, r, v, t_from: float, t_to: float, table) -> tuple[np.ndarray, np.ndarray]:
-        """Propagate on the env's integration grid (multiples of the step from t = 0)."""
+        """Propagate backwards on the env's integration grid (multiples of the step from t = 0)."""
         ph = self.params.physics
         dt = ph.integration_step_s
         grid = ph.ephemeris_grid_s
         r = np.array(r, float)
         v = np.array(v, float)
         if t_to >= t_from:
-            raise ValueError("forward propagation here starts at t = 0 only")
+            raise ValueError("_propagate goes backwards only (t_to < t_from)")
         # backwards from t_from (off-grid) to the grid node below, then whole steps
         n_full = int(math.floor(t_from / dt + 1e-12))
         frac = t_from - n_full * dt
