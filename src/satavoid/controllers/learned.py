@@ -48,6 +48,9 @@ class SB3Policy(Controller):
                 f"train_{algo} stage (`{PRODUCER[algo]}`)"
             )
         self.model_path = path
+        from satavoid.training.common import deterministic_torch
+
+        deterministic_torch(params.training.torch_threads)  # byte-identical evaluations
         if algo == "ppo":
             from stable_baselines3 import PPO as Algo
         else:

@@ -91,12 +91,18 @@ LATEST = "latest.json"
 
 
 # --------------------------------------------------------------------------- seeding
+def deterministic_torch(torch_threads: int = 1) -> None:
+    """Fixed thread count and deterministic kernels: a float reduction split over a varying
+    number of threads changes the last bits of a policy's output between runs."""
+    torch.set_num_threads(int(torch_threads))
+    torch.use_deterministic_algorithms(True)
+
+
 def seed_everything(seed: int, torch_threads: int = 1) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)  # noqa: NPY002 (SB3 samples from the global RNG)
     torch.manual_seed(seed)
-    torch.set_num_threads(int(torch_threads))
-    torch.use_deterministic_algorithms(True)
+    deterministic_torch(torch_threads)
 
 
 def env_seed(params: Params) -> int:
