@@ -222,3 +222,30 @@ def test_cumulative_penalty_totals_the_budget_overrun(params):
     expect = -c.cumulative * (core.dv_cum[0] - rc.soft_dv_budget_mps) ** rc.cumulative_exponent
     assert core.dv_cum[0] == pytest.approx(30.0)
     assert total == pytest.approx(expect, rel=1e-9)
+
+
+def test_projected_miss_is_the_top_threats(params_factory):
+    """d_pm is the projected miss of the approaching object with the smallest miss, not of
+    the nearest object; with nothing approaching the term sits at its cap."""
+    r, v = _geo_state()
+    near_rec = (np.array([0.0, 0.0, 2000.0]), np.array([0.0, 0.0, 3.0]))  # 2 km, receding
+    threat = (np.array([0.0, 6000.0, 140.0]), np.array([0.0, -30.0, 0.0]))  # miss 140 m
+    bystander = (np.array([0.0, -90_000.0, 9000.0]), np.array([0.0, 30.0, 0.0]))  # 9 km
+    deb_r = np.array([r + near_rec[0], r + threat[0], r + bystander[0]])
+    deb_v = np.array([v + near_rec[1], v + threat[1], v + bystander[1]])
+    for mode, want in (("threat", 140.0), ("nearest", 2000.0 + 30.0)):
+        p = params_factory({"env": {"max_steps": 60}, "reward": {"projected_miss_of": mode}})
+        core = BatchedCore(p, 1, "eval", capacity=3)
+        core.load([0], [_blueprint(deb_r, deb_v, threats=[1])])
+        res = core.step(np.zeros((1, 3)))
+        assert res.projected_miss_m[0] == pytest.approx(want, abs=1.0), mode
+        cap = p.reward.eval.projected_miss * min(want - 60.0, p.reward.projected_cap_m)
+        assert res.components["projected_miss"][0] == pytest.approx(cap, rel=1e-3)
+    # nothing approaching (the receding object only): the term is at its cap
+    p = params_factory({"env": {"max_steps": 60}})
+    core = BatchedCore(p, 1, "eval", capacity=1)
+    core.load([0], [_blueprint(deb_r[:1], deb_v[:1])])
+    res = core.step(np.zeros((1, 3)))
+    assert np.isinf(res.projected_miss_m[0])
+    assert res.components["projected_miss"][0] == pytest.approx(
+        p.reward.eval.projected_miss * p.reward.projected_cap_m)

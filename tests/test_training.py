@@ -269,3 +269,57 @@ def test_clearing_the_work_dir_spares_foreign_files(tmp_path):
     (work / "notes.txt").unlink()
     common._clear_work_dir(work)
     assert not work.exists()
+
+
+# --------------------------------------------------------------------------- PPO action head
+def test_deadband_values():
+    from satavoid.env.action import deadband
+
+    a = np.array([[-1.0, -0.6, -0.2], [0.0, 0.19, 0.2], [0.25, 0.6, 1.0]])
+    out = deadband(a, 0.2)
+    np.testing.assert_allclose(out, [[-1.0, -0.5, 0.0], [0.0, 0.0, 0.0],
+                                     [0.0625, 0.5, 1.0]], atol=1e-15)
+    np.testing.assert_array_equal(deadband(a, 0.0), a)  # width 0: the paper's head
+    np.testing.assert_array_equal(deadband([[3.0, -2.0, 0.5]], 0.0), [[1.0, -1.0, 0.5]])
+    x = np.linspace(-1, 1, 2001)[:, None].repeat(3, axis=1)
+    y = deadband(x, 0.1)
+    assert np.all(np.diff(y[:, 0]) >= 0) and np.max(np.abs(np.diff(y[:, 0]))) < 2e-3
+    with pytest.raises(ValueError, match="deadband width"):
+        deadband(a, 1.0)
+    with pytest.raises(Exception, match="action_deadband"):
+        parse_params({"training": {"ppo": {"action_deadband": 1.0}}})
+
+
+def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monkeypatch):
+    """The throttle the env receives in training is head(policy output), and validation and
+    SB3Policy (evaluation) map the policy's deterministic output through that same head."""
+    from satavoid.controllers.learned import SB3Policy, action_head
+    from satavoid.env.action import deadband
+    from satavoid.env.core import BatchedCore
+    from satavoid.env.observation import observe
+    from satavoid.env.vec_env import ActionHeadVecEnv
+
+    params = tiny_params(tmp_path, ppo={"total_timesteps": 256, "n_envs": 2, "n_steps": 64,
+                                        "batch_size": 32, "n_epochs": 1, "net_arch": [16],
+                                        "action_deadband": 0.4})
+    head = action_head(params, "ppo")
+    base = SatAvoidVecEnv(params, 2, seed=3)
+    env = ActionHeadVecEnv(base, head)
+    env.reset()
+    raw = np.array([[0.3, -0.5, 1.0], [-0.4, 0.7, 0.0]])
+    env.step_async(raw)
+    np.testing.assert_allclose(base._actions, deadband(raw, 0.4))
+    assert base._actions[0, 0] == 0.0 and base._actions[1, 0] == 0.0
+    env.step_wait()
+
+    model = ppo.make_model(params, env)
+    path = tmp_path / "m.zip"
+    model.save(path)
+    core = BatchedCore(params, 3, "eval")
+    core.load(np.arange(3), common.validation_blueprints(params, 3))
+    obs = observe(core)
+    out = model.predict(obs, deterministic=True)[0]
+    want = deadband(out, 0.4)
+    assert not np.array_equal(want, np.clip(out, -1, 1))  # the head changes something
+    np.testing.assert_array_equal(SB3Policy(params, path, "ppo").act(core), want)
+    np.testing.assert_array_equal(common.Validator(params, 3, "ppo").actions(model, obs), want)

@@ -223,6 +223,10 @@ class RewardConfig(_Model):
     distance_cap_m: PosFloat = 8000.0
     projected_cap_m: PosFloat = 15000.0
     closing_weight: NonNegFloat = 0.5
+    # whose projected miss d_pm is (the paper does not say): "threat", the approaching object
+    # (closest approach within env.threat_horizon_s) with the smallest projected miss, or
+    # none (d_pm capped: full term) when nothing approaches; "nearest", the nearest object
+    projected_miss_of: Literal["threat", "nearest"] = "threat"
     near_dv_scale: NonNegFloat = 0.6
     cumulative_exponent: PosFloat = 1.3
     milestone_every: PosInt = 100
@@ -311,6 +315,8 @@ class PPOConfig(_Model):
     clip_range: PosFloat = 0.2
     target_kl: PosFloat | None = 0.01
     log_std_init: float = 0.0  # SB3's default (the paper does not say)
+    # action head: per-component deadband of the throttle (satavoid.env.action); 0 = paper
+    action_deadband: Annotated[float, Field(ge=0, lt=1)] = 0.0
     seed: Seed = 7
 
 

@@ -1,18 +1,22 @@
 """Learned policies: a stable-baselines3 PPO or DQN checkpoint acting on the observation.
 
 The policy acts deterministically (model.predict(obs, deterministic=True)) on
-`satavoid.env.observation.observe(core)`, batched over the core's episodes. PPO outputs the
-action directly (commanded frame, [-1, 1]^3); DQN outputs an index into
-`dqn_action_table(a0)`, the paper's discrete set {0, +-a0 e_x, +-a0 e_y, +-a0 e_z}.
+`satavoid.env.observation.observe(core)`, batched over the core's episodes. `action_head`
+maps what the network outputs to the commanded throttle (commanded frame, [-1, 1]^3), the
+same function in training (the VecEnv wrapper), validation and evaluation: PPO's output
+goes through `satavoid.env.action.deadband(a, training.ppo.action_deadband)`; DQN's is an
+index into `dqn_action_table(a0)`, the paper's discrete set {0, +-a0 e_x, +-a0 e_y, +-a0 e_z}.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
 from satavoid.controllers.base import Controller
+from satavoid.env.action import deadband
 
 ALGOS = ("ppo", "dqn")
 PRODUCER = {"ppo": "dvc repro train_ppo", "dqn": "dvc repro train_dqn"}
@@ -26,6 +30,27 @@ def dqn_action_table(a0: float) -> np.ndarray:
         table[1 + 2 * axis, axis] = a0
         table[2 + 2 * axis, axis] = -a0
     return table
+
+
+def table_head(table: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """Discrete action k -> table[k]."""
+    return lambda out: table[np.asarray(out).reshape(-1).astype(np.int64)]
+
+
+def action_head(params, algo: str) -> Callable[[np.ndarray], np.ndarray]:
+    """Network output (batch of PPO actions or DQN indices) -> throttle (n, 3) in [-1, 1]."""
+    if algo == "dqn":
+        return table_head(dqn_action_table(params.training.dqn.a0))
+    if algo == "ppo":
+        width = float(params.training.ppo.action_deadband)
+        return lambda out: deadband(np.asarray(out, dtype=float).reshape(-1, 3), width)
+    raise ValueError(f"unknown algo {algo!r}; expected one of {ALGOS}")
+
+
+def policy_actions(model, head, obs: np.ndarray) -> np.ndarray:
+    """The deterministic action of an SB3 model through its action head."""
+    out, _ = model.predict(obs, deterministic=True)
+    return head(out)
 
 
 def default_model_path(algo: str) -> Path:
@@ -56,16 +81,9 @@ class SB3Policy(Controller):
         else:
             from stable_baselines3 import DQN as Algo
         self.model = Algo.load(str(path), device=device)
-        self.table = dqn_action_table(params.training.dqn.a0) if algo == "dqn" else None
+        self.head = action_head(params, algo)
 
     def act(self, core) -> np.ndarray:
         from satavoid.env.observation import observe
 
-        obs = observe(core)
-        action, _ = self.model.predict(obs, deterministic=True)
-        action = np.asarray(action)
-        if self.algo == "dqn":
-            a = self.table[action.reshape(-1).astype(np.int64)]
-        else:
-            a = action.reshape(core.B, 3).astype(float)
-        return np.clip(a, -1.0, 1.0)
+        return policy_actions(self.model, self.head, observe(core))

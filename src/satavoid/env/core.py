@@ -40,7 +40,7 @@ class StepResult:
     action: np.ndarray  # (B, 3) clipped action in the commanded frame
     dv_mps: np.ndarray  # (B,)
     d_min_m: np.ndarray  # (B,) closest approach to any debris during the step
-    projected_miss_m: np.ndarray  # (B,)
+    projected_miss_m: np.ndarray  # (B,) d_pm of the reward (reward.projected_miss_of)
     closing_speed_mps: np.ndarray  # (B,)
     nearest: np.ndarray  # (B,) debris index (-1 if none)
 
@@ -59,6 +59,20 @@ def threat_geometry(rel_r: np.ndarray, rel_v: np.ndarray, mask: np.ndarray):
     d = np.where(mask, d, np.inf)
     miss = np.where(mask, miss, np.inf)
     return d, t_star, miss, closing
+
+
+def approaching(d: np.ndarray, t_star: np.ndarray, horizon_s: float) -> np.ndarray:
+    """Objects whose closest approach lies ahead within horizon_s (unmasked only)."""
+    return (t_star > 0) & (t_star <= horizon_s) & np.isfinite(d)
+
+
+def top_threat(d, t_star, miss, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per episode, the approaching object with the smallest projected miss: (index, miss);
+    (-1, inf) when nothing approaches within horizon_s."""
+    key = np.where(approaching(d, t_star, horizon_s), miss, np.inf)
+    idx = np.argmin(key, axis=1)
+    m = np.take_along_axis(key, idx[:, None], axis=1)[:, 0]
+    return np.where(np.isfinite(m), idx, -1), m
 
 
 class BatchedCore:
@@ -246,10 +260,14 @@ class BatchedCore:
         dmin = np.where(self.mask, dmin, np.inf)
         d_t = dmin.min(axis=1) if self.N else np.full(self.B, np.inf)
         collided = active & (d_t < self.r_eff)
-        d_now, _, miss, closing = self.geometry()
+        d_now, t_star, miss, closing = self.geometry()
         nearest = np.argmin(d_now, axis=1)
         has = np.isfinite(np.take_along_axis(d_now, nearest[:, None], axis=1)[:, 0])
-        d_pm = np.where(has, np.take_along_axis(miss, nearest[:, None], axis=1)[:, 0], np.inf)
+        if self.params.reward.projected_miss_of == "threat":
+            _, d_pm = top_threat(d_now, t_star, miss, self.params.env.threat_horizon_s)
+        else:
+            d_pm = np.where(has, np.take_along_axis(miss, nearest[:, None], axis=1)[:, 0],
+                            np.inf)
         v_close = np.where(has, np.take_along_axis(closing, nearest[:, None], axis=1)[:, 0], 0.0)
         da2 = np.sum((a - self.prev_action) ** 2, axis=1)
         reward, comps = compute_reward(
@@ -307,4 +325,5 @@ def no_action_collides(params: Params, blueprints: list[Blueprint]) -> np.ndarra
 
 
 __all__ = ["BatchedCore", "StepResult", "OUTCOMES", "COMPONENTS", "threat_geometry",
+           "approaching", "top_threat",
            "no_action_collides", "RUNNING", "SUCCESS", "COLLISION", "FUEL_DEPLETED", "TIMEOUT"]

@@ -4,10 +4,15 @@
   env.obs_debris debris ECI positions / R_GEO (zero padded), as the paper has it.
 `relative` (default): per debris slot, sorted by threat (objects approaching within
   env.threat_horizon_s by projected miss distance first, then the rest by distance): the
-  agent-centred RTN relative position and velocity, the projected miss vector (RTN, in
-  units of 10 r_eff: the direction to move away from), log projected miss, time to closest
-  approach and a mask bit; plus fuel fraction and the offset (position, velocity) from the
-  nominal slot in RTN. No clock: the episode length is no part of what a policy should use.
+  agent-centred RTN relative position and velocity, the unit vectors of the relative
+  velocity and of the projected miss vector (RTN: the line the object comes along and the
+  side it passes on, i.e. the directions a dodge is made of), log relative speed, log
+  projected miss, time to closest approach and a mask bit; plus fuel fraction and the
+  offset (position, velocity) from the nominal slot in RTN. No clock: the episode length is
+  no part of what a policy should use.
+  Directions are given as unit vectors because their magnitudes span decades: a threat
+  passing 15 m away at 10 m/s has a miss vector of 0.03 r_eff-units and a velocity of 0.01
+  velocity-units, too small for an MLP to read a direction from.
 """
 
 from __future__ import annotations
@@ -16,12 +21,13 @@ import numpy as np
 
 from satavoid.astro import constants as C
 from satavoid.astro.dynamics import rtn_basis
+from satavoid.env.core import approaching
 
 CLIP = 10.0
 V_GEO_MPS = float(np.sqrt(C.MU_EARTH_M3PS2 / C.R_GEO_M))
-SLOT_FEATURES = 12
+SLOT_FEATURES = 16
 GLOBAL_FEATURES = 7
-MISS_SCALE_REFF = 10.0
+SPEED_REF_MPS = 1.0
 TCA_SCALE_S = 1000.0
 OFFSET_SCALE_M = 10_000.0
 OFFSET_V_SCALE_MPS = 1.0
@@ -37,8 +43,8 @@ def obs_dim(params) -> int:
 def threat_order(d, t_star, miss, horizon_s: float) -> np.ndarray:
     """Slot order per episode: approaching (t* in (0, horizon]) by projected miss, then the
     rest by distance; masked slots (inf distance) last."""
-    approaching = (t_star > 0) & (t_star <= horizon_s) & np.isfinite(d)
-    key = np.where(approaching, miss, 1e15 + np.where(np.isfinite(d), d, 1e18))
+    rest = 1e15 + np.where(np.isfinite(d), d, 1e18)
+    key = np.where(approaching(d, t_star, horizon_s), miss, rest)
     return np.argsort(key, axis=1, kind="stable")
 
 
@@ -65,10 +71,14 @@ def observe(core) -> np.ndarray:
     r_eff = core.r_eff[:, None]
     lmiss = np.log10(1.0 + np.where(np.isfinite(miss), miss, 1e12) / r_eff) / 3.0
     tca = np.minimum(t_star, horizon) / TCA_SCALE_S
-    miss_vec = rel_r + rel_v * t_star[..., None]
-    mv = np.einsum("bij,bnj->bni", basis, miss_vec) / (MISS_SCALE_REFF * r_eff[..., None])
+    speed = np.linalg.norm(rv, axis=-1) * p.env.velocity_scale_mps
+    lspeed = np.log10(1.0 + speed / SPEED_REF_MPS) / 3.0
+    uv = rv / np.maximum(np.linalg.norm(rv, axis=-1, keepdims=True), 1e-300)
+    mv = np.einsum("bij,bnj->bni", basis, rel_r + rel_v * t_star[..., None])
+    um = mv / np.maximum(np.linalg.norm(mv, axis=-1, keepdims=True), 1e-300)
     slots = np.concatenate(
-        [rr, rv, mv, lmiss[..., None], tca[..., None], core.mask[..., None].astype(float)],
+        [rr, rv, uv, um, lspeed[..., None], lmiss[..., None], tca[..., None],
+         core.mask[..., None].astype(float)],
         axis=-1,
     )
     slots = np.where(core.mask[..., None], slots, 0.0)

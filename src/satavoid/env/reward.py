@@ -13,6 +13,14 @@ Per step, with d_coll = r_eff and d_safe = d_coll + B (B = reward.safety_buffer_
                       phi(x) = max(x - v_soft, 0)^1.3
   milestone           + R_mile every 100 steps
 Resolutions (not in the paper):
+- d_pm, the projected miss distance, is that of the top threat (reward.projected_miss_of:
+  "threat"): the approaching object (closest approach within env.threat_horizon_s) with
+  the smallest projected miss, the object `relative` observation slot 0 describes; when
+  nothing approaches, the term is at its cap. The paper does not say whose miss it is;
+  measured with the nearest object's ("nearest"), the term pays up to 3.0 per step (train
+  coefficients) for keeping the nearest object 15 km away, i.e. for leaving the nominal
+  slot, whose neighbourhood the background objects crowd, long after the encounter: PPO
+  then thrusts on all 1,000 steps (334 m/s per episode).
 - the closing term is applied only while the object was approaching (v_prev > 0); for a
   receding object the paper's formula divides by 1e-6.
 - the cumulative penalty is charged as the increment of c_sum (sum dv - v_soft)^1.3, so an

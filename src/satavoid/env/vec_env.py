@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
 
 from satavoid.config import Params
 from satavoid.env.core import BatchedCore
@@ -109,3 +109,21 @@ class SatAvoidVecEnv(VecEnv):
         if isinstance(indices, int):
             return [indices]
         return list(indices)
+
+
+class ActionHeadVecEnv(VecEnvWrapper):
+    """The learner's actions through an action head (network output -> throttle (n, 3)),
+    e.g. satavoid.controllers.learned.action_head: the head the policy is evaluated with."""
+
+    def __init__(self, venv, head, action_space=None):
+        self.head = head
+        super().__init__(venv, action_space=action_space or venv.action_space)
+
+    def step_async(self, actions) -> None:
+        self.venv.step_async(self.head(actions))
+
+    def step_wait(self):
+        return self.venv.step_wait()
+
+    def reset(self):
+        return self.venv.reset()

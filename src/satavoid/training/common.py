@@ -78,6 +78,7 @@ import torch
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from satavoid.config import CurriculumStage, Params
+from satavoid.controllers.learned import action_head, policy_actions
 from satavoid.env.core import COLLISION, BatchedCore
 from satavoid.env.observation import observe
 from satavoid.env.vec_env import SatAvoidVecEnv
@@ -265,18 +266,14 @@ def validation_blueprints(params: Params, episodes: int) -> list:
 class Validator:
     """Deterministic batched validation of a model on the validation split (eval reward)."""
 
-    def __init__(self, params: Params, episodes: int, action_table: np.ndarray | None = None):
+    def __init__(self, params: Params, episodes: int, algo: str):
         self.params = params
         self.blueprints = validation_blueprints(params, episodes)
-        self.action_table = action_table
+        self.head = action_head(params, algo)
         self.core = BatchedCore(params, len(self.blueprints), "eval")
 
     def actions(self, model, obs: np.ndarray) -> np.ndarray:
-        act, _ = model.predict(obs, deterministic=True)
-        act = np.asarray(act)
-        if self.action_table is not None:
-            return self.action_table[act.reshape(-1).astype(np.int64)]
-        return act.reshape(len(obs), 3).astype(float)
+        return policy_actions(model, self.head, obs)
 
     def run(self, model) -> dict[str, float]:
         core = self.core
@@ -610,8 +607,7 @@ class AlgoSpec:
     cfg: Any  # PPOConfig | DQNConfig
     make_model: Callable[[Params, Any, str | None], Any]  # (params, env, tensorboard_log)
     load_model: Callable[[Path, Any], Any]  # (zip path, env)
-    wrap_env: Callable[[SatAvoidVecEnv], Any] = lambda env: env
-    action_table: np.ndarray | None = None  # validation: discrete action -> [-1, 1]^3
+    wrap_env: Callable[[SatAvoidVecEnv], Any] = lambda env: env  # e.g. ActionHeadVecEnv
     log_every: int | None = None  # progress rows; None: one per rollout
     replay_buffer: bool = False  # checkpoint the replay buffer
     tb_log_interval: int = 1  # SB3 log_interval when TensorBoard is on
@@ -698,7 +694,7 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
         curriculum = Curriculum(tr.curriculum, default_name=base.stage.name)
         cur_cb = CurriculumCallback(curriculum, base, sink)
         prog_cb = ProgressCallback(sink, cur_cb, spec.log_every, label=algo)
-        val_cb = ValidationCallback(Validator(params, tr.validation_episodes, spec.action_table),
+        val_cb = ValidationCallback(Validator(params, tr.validation_episodes, algo),
                                     tr.eval_every_steps, best_path, sink, cur_cb, label=algo,
                                     verbose_print=verbose)
         own = {"curriculum": cur_cb, "progress": prog_cb, "validation": val_cb}

@@ -4,8 +4,9 @@ Actions {0, +-a0 ex, +-a0 ey, +-a0 ez} (satavoid.controllers.learned.dqn_action_
 a0 = params.training.dqn.a0), MLP [64, 64], the same train reward, curriculum, validation,
 tracking and checkpoints as PPO (satavoid.training.common); hyperparameters from
 params.training.dqn. Resume checkpoints include the replay buffer (its filled part), so a
-resumed run is the uninterrupted one; at the default 200k transitions of 908 float32
-observations that is up to ~1.5 GB per checkpoint in the cache directory.
+resumed run is the uninterrupted one; at the default 200k transitions of 1,607 float32
+observations (and as many next observations) that is up to ~2.6 GB per checkpoint in the
+cache directory.
 """
 
 from __future__ import annotations
@@ -13,35 +14,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
 from gymnasium import spaces
 from stable_baselines3 import DQN
-from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from satavoid.config import Params
-from satavoid.controllers.learned import dqn_action_table
+from satavoid.controllers.learned import dqn_action_table, table_head
+from satavoid.env.vec_env import ActionHeadVecEnv
 from satavoid.training.common import AlgoSpec, TrainResult, run_training
 
 
-class DiscreteActionVecEnv(VecEnvWrapper):
+class DiscreteActionVecEnv(ActionHeadVecEnv):
     """Discrete(7) actions over a SatAvoidVecEnv: action k -> dqn_action_table(a0)[k]."""
 
     def __init__(self, venv, a0: float):
         self.table = dqn_action_table(a0)
-        super().__init__(venv, action_space=spaces.Discrete(len(self.table)))
-
-    def map_actions(self, actions) -> np.ndarray:
-        idx = np.asarray(actions).reshape(-1).astype(np.int64)
-        return self.table[idx]
-
-    def step_async(self, actions) -> None:
-        self.venv.step_async(self.map_actions(actions))
-
-    def step_wait(self):
-        return self.venv.step_wait()
-
-    def reset(self):
-        return self.venv.reset()
+        super().__init__(venv, table_head(self.table), spaces.Discrete(len(self.table)))
 
 
 def make_model(params: Params, env, tensorboard_log: str | None = None) -> DQN:
@@ -76,7 +63,7 @@ def spec(params: Params) -> AlgoSpec:
     c = params.training.dqn
     return AlgoSpec(name="dqn", cfg=c, make_model=make_model, load_model=load_model,
                     wrap_env=lambda env: DiscreteActionVecEnv(env, c.a0),
-                    action_table=dqn_action_table(c.a0), log_every=c.log_every_steps,
+                    log_every=c.log_every_steps,
                     replay_buffer=True, tb_log_interval=4)
 
 

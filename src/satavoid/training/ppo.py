@@ -3,6 +3,8 @@
 Hyperparameters from params.training.ppo (paper: pi and vf MLPs [256, 256, 128], n_steps
 2048, batch 256, 10 epochs, lr 3e-4 constant, ent 0.01, vf 0.5, max_grad_norm 0.5,
 gamma 0.995, gae_lambda 0.95, clip 0.2, target_kl 0.01, 8 envs, CPU, 1,000,000 steps).
+The policy's actions reach the env through the PPO action head (training.ppo.action_deadband,
+satavoid.env.action), the same head validation and evaluation use.
 Curriculum, validation, tracking, checkpoints and outputs: satavoid.training.common.
 SB3 trains whole rollouts, so the run ends at the first multiple of n_steps * n_envs at or
 past total_timesteps (1,015,808 for the defaults).
@@ -16,6 +18,8 @@ from pathlib import Path
 from stable_baselines3 import PPO
 
 from satavoid.config import Params
+from satavoid.controllers.learned import action_head
+from satavoid.env.vec_env import ActionHeadVecEnv
 from satavoid.training.common import AlgoSpec, TrainResult, run_training
 
 
@@ -50,8 +54,10 @@ def load_model(path: str | Path, env=None) -> PPO:
 
 
 def spec(params: Params) -> AlgoSpec:
+    head = action_head(params, "ppo")
     return AlgoSpec(name="ppo", cfg=params.training.ppo, make_model=make_model,
-                    load_model=load_model, log_every=None, tb_log_interval=1)
+                    load_model=load_model, wrap_env=lambda env: ActionHeadVecEnv(env, head),
+                    log_every=None, tb_log_interval=1)
 
 
 def train(params: Params, out_dir: str | Path | None = None, work_dir: str | Path | None = None,

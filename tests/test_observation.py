@@ -1,0 +1,100 @@
+"""The `relative` observation: frame invariance, threat ordering, exact feature values."""
+
+import math
+
+import numpy as np
+import pytest
+
+from satavoid.env.core import BatchedCore
+from satavoid.env.observation import GLOBAL_FEATURES, SLOT_FEATURES, obs_dim, observe
+from satavoid.scenario.generator import ScenarioGenerator
+from tests.conftest import make_params
+from tests.test_env import _blueprint, _geo_state
+
+# slot layout: rr(3) rv(3) unit v(3) unit miss(3) log speed, log miss, tca, mask
+RR, RV, UV, UM, LSPEED, LMISS, TCA, MASK = (slice(0, 3), slice(3, 6), slice(6, 9),
+                                            slice(9, 12), 12, 13, 14, 15)
+
+
+@pytest.fixture(scope="module")
+def params():
+    return make_params({"env": {"max_steps": 60, "obs_debris": 6},
+                        "scenario": {"n_debris": [3, 6], "max_debris": 6}})
+
+
+def _slots(params, obs):
+    n = params.env.obs_debris
+    return obs[:, GLOBAL_FEATURES:].reshape(len(obs), n, SLOT_FEATURES)
+
+
+def _rot_z(angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_observation_is_invariant_under_a_rotation_of_the_scene(params):
+    """Everything in `relative` is agent-centred RTN: rotating the whole inertial scene
+    (agent, nominal, debris) about any axis leaves the observation unchanged. An ECI
+    component leaking into it would make this fail."""
+    gen = ScenarioGenerator(params)
+    bps = gen.build_split("validation", 4)
+    core = BatchedCore(params, 4, "eval")
+    core.load(np.arange(4), bps)
+    rng = np.random.default_rng(3)
+    for _ in range(3):  # a few steps of random thrust, so agent and nominal differ
+        core.step(rng.uniform(-1, 1, (4, 3)))
+    ref = observe(core)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    rot = np.eye(3) + math.sin(1.1) * k + (1 - math.cos(1.1)) * k @ k  # Rodrigues
+    core.r[:] = core.r @ rot.T
+    core.v[:] = core.v @ rot.T
+    core._geom = None
+    out = observe(core)
+    assert out.shape == (4, obs_dim(params))
+    np.testing.assert_allclose(out, ref, atol=2e-6)
+    assert np.abs(ref).max() > 0.1  # not trivially zero
+
+
+def test_threat_slot_features_are_exact(params):
+    """A head-on threat 200 s out, passing 12 m radially outward of the satellite at
+    30 m/s along-track, plus a receding and a far crossing object: the threat takes slot 0
+    with the unit vectors, speed, miss and time to closest approach it was built with."""
+    r, v = _geo_state()  # at (R, 0, 0) moving +y: R = +x, T = +y, N = +z
+    speed = 30.0
+    miss = np.array([12.0, 0.0, 0.0])
+    rel_v = np.array([0.0, -speed, 0.0])
+    rel_r = miss - rel_v * 200.0
+    receding = (np.array([0.0, -3000.0, 0.0]), np.array([0.0, -5.0, 0.0]))
+    crossing = (np.array([0.0, 0.0, 90_000.0]), np.array([0.0, 0.0, -10.0]))
+    deb_r = np.array([r + receding[0], r + rel_r, r + crossing[0]])
+    deb_v = np.array([v + receding[1], v + rel_v, v + crossing[1]])
+    core = BatchedCore(params, 1, "eval", capacity=3)
+    core.load([0], [_blueprint(deb_r, deb_v, threats=[1])])
+    slots = _slots(params, observe(core))[0]
+    t = slots[0]
+    r_eff = 60.0
+    np.testing.assert_allclose(t[RR], rel_r / params.env.position_scale_m, atol=1e-6)
+    np.testing.assert_allclose(t[RV], rel_v / params.env.velocity_scale_mps, atol=1e-6)
+    np.testing.assert_allclose(t[UV], [0.0, -1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(t[UM], [1.0, 0.0, 0.0], atol=1e-5)
+    assert t[LSPEED] == pytest.approx(math.log10(1 + speed) / 3, rel=1e-5)
+    assert t[LMISS] == pytest.approx(math.log10(1 + 12.0 / r_eff) / 3, rel=1e-4)
+    assert t[TCA] == pytest.approx(0.2, rel=1e-5)
+    assert t[MASK] == 1.0
+    # the other two are not threats within the horizon, so they follow by distance: the
+    # receding one (3 km; no closest approach ahead) then the crossing one (90 km; closest
+    # approach in 9000 s, beyond the 3600 s horizon, at which its time is capped)
+    np.testing.assert_allclose(slots[1][RR], receding[0] / params.env.position_scale_m,
+                               atol=1e-6)
+    assert slots[1][TCA] == 0.0
+    np.testing.assert_allclose(slots[2][UV], [0, 0, -1], atol=1e-6)
+    assert slots[2][TCA] == pytest.approx(params.env.threat_horizon_s / 1000.0, rel=1e-5)
+    # padding slots are all zero
+    assert not slots[3:].any()
+    # moving the satellite 30 m radially inward turns the miss to 42 m on the same side
+    core.r[0, 0] -= np.array([30.0, 0, 0])
+    core._geom = None
+    t2 = _slots(params, observe(core))[0][0]
+    np.testing.assert_allclose(t2[UM], [1.0, 0.0, 0.0], atol=1e-5)
+    assert t2[LMISS] == pytest.approx(math.log10(1 + 42.0 / r_eff) / 3, rel=1e-3)
