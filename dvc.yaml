@@ -106,6 +106,7 @@ stages:
       - controllers
       - evaluation
       - training.dqn.a0
+      - training.ppo.action_deadband
     outs:
       - data/eval
       - data/telemetry

@@ -94,6 +94,7 @@ env:
   max_steps: 1000
   observation: relative
   obs_debris: 100
+  relative_slots: null
   station_keeping_tolerance_m: 50000.0
   threat_horizon_s: 3600.0
   position_scale_m: 100000.0
@@ -108,6 +109,7 @@ reward:
   distance_cap_m: 8000.0
   projected_cap_m: 15000.0
   closing_weight: 0.5
+  projected_miss_of: threat
   near_dv_scale: 0.6
   cumulative_exponent: 1.3
   milestone_every: 100
@@ -172,7 +174,7 @@ training:
   max_episode_steps: null
   validation_episodes: 50
   torch_threads: 1
-  use_checkpoint: best
+  use_checkpoint: final
   tensorboard: false
   env_seed: null
   checkpoint_every_steps: 100000
@@ -195,7 +197,8 @@ training:
     gae_lambda: 0.95
     clip_range: 0.2
     target_kl: 0.01
-    log_std_init: 0.0
+    log_std_init: -0.5
+    action_deadband: 0.0
     seed: 7
   dqn:
     total_timesteps: 1000000

@@ -98,3 +98,21 @@ def test_threat_slot_features_are_exact(params):
     t2 = _slots(params, observe(core))[0][0]
     np.testing.assert_allclose(t2[UM], [1.0, 0.0, 0.0], atol=1e-5)
     assert t2[LMISS] == pytest.approx(math.log10(1 + 42.0 / r_eff) / 3, rel=1e-3)
+
+
+def test_relative_slots_keep_the_most_threatening_slots(params):
+    from satavoid.config import ConfigError
+
+    few = make_params({"env": {"max_steps": 60, "obs_debris": 6, "relative_slots": 2},
+                       "scenario": {"n_debris": [3, 6], "max_debris": 6}})
+    bps = ScenarioGenerator(params).build_split("validation", 3)
+    full, cut = (BatchedCore(p, 3, "eval") for p in (params, few))
+    for core in (full, cut):
+        core.load(np.arange(3), bps)
+    a, b = observe(full), observe(cut)
+    assert b.shape == (3, obs_dim(few)) == (3, GLOBAL_FEATURES + 2 * SLOT_FEATURES)
+    np.testing.assert_array_equal(b, a[:, :GLOBAL_FEATURES + 2 * SLOT_FEATURES])
+    assert a[:, GLOBAL_FEATURES + 2 * SLOT_FEATURES:].any()  # the cut slots were not empty
+    with pytest.raises(ConfigError, match="relative_slots"):
+        make_params({"env": {"obs_debris": 6, "relative_slots": 7},
+                     "scenario": {"max_debris": 6, "n_debris": [3, 6]}})

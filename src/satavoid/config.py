@@ -193,6 +193,9 @@ class EnvConfig(_Model):
     max_steps: PosInt = 1000
     observation: Literal["relative", "paper"] = "relative"
     obs_debris: PosInt = 100
+    # `relative` only: how many debris slots the observation shows, the most threatening
+    # first (null: all obs_debris); the physics always simulates every debris
+    relative_slots: PosInt | None = None
     station_keeping_tolerance_m: PosFloat = 50_000.0
     threat_horizon_s: PosFloat = 3600.0  # observation: approaching objects ranked by miss
     position_scale_m: PosFloat = 100_000.0
@@ -410,6 +413,9 @@ class Params(_Model):
 
     @model_validator(mode="after")
     def _cross(self) -> Params:
+        if self.env.relative_slots is not None and self.env.relative_slots > self.env.obs_debris:
+            raise ValueError(f"env.relative_slots ({self.env.relative_slots}) exceeds "
+                             f"env.obs_debris ({self.env.obs_debris})")
         if self.scenario.max_debris > self.env.obs_debris:
             raise ValueError(
                 f"scenario.max_debris ({self.scenario.max_debris}) exceeds env.obs_debris "

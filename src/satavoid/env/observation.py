@@ -8,7 +8,8 @@
   velocity and of the projected miss vector (RTN: the line the object comes along and the
   side it passes on, i.e. the directions a dodge is made of), log relative speed, log
   projected miss, time to closest approach and a mask bit; plus fuel fraction and the
-  offset (position, velocity) from the nominal slot in RTN. No clock: the episode length is
+  offset (position, velocity) from the nominal slot in RTN. env.relative_slots (default: all
+  env.obs_debris) keeps only the first slots of that order. No clock: the episode length is
   no part of what a policy should use.
   Directions are given as unit vectors because their magnitudes span decades: a threat
   passing 15 m away at 10 m/s has a miss vector of 0.03 r_eff-units and a velocity of 0.01
@@ -33,11 +34,17 @@ OFFSET_SCALE_M = 10_000.0
 OFFSET_V_SCALE_MPS = 1.0
 
 
+def relative_slots(params) -> int:
+    """Debris slots of the `relative` observation: env.relative_slots, else env.obs_debris."""
+    k = params.env.relative_slots
+    return params.env.obs_debris if k is None else k
+
+
 def obs_dim(params) -> int:
     n = params.env.obs_debris
     if params.env.observation == "paper":
         return 7 + 3 * n
-    return GLOBAL_FEATURES + SLOT_FEATURES * n
+    return GLOBAL_FEATURES + SLOT_FEATURES * relative_slots(params)
 
 
 def threat_order(d, t_star, miss, horizon_s: float) -> np.ndarray:
@@ -82,11 +89,12 @@ def observe(core) -> np.ndarray:
         axis=-1,
     )
     slots = np.where(core.mask[..., None], slots, 0.0)
-    slots = np.take_along_axis(slots, order[..., None], axis=1)
-    out = np.zeros((B, GLOBAL_FEATURES + SLOT_FEATURES * n_obs))
+    k = min(relative_slots(p), core.N)
+    slots = np.take_along_axis(slots, order[:, :k, None], axis=1)
+    out = np.zeros((B, obs_dim(p)))
     out[:, 0] = fuel_frac
     nb = rtn_basis(core.nominal_r, core.nominal_v)
     out[:, 1:4] = np.einsum("bij,bj->bi", nb, core.agent_r - core.nominal_r) / OFFSET_SCALE_M
     out[:, 4:7] = np.einsum("bij,bj->bi", nb, core.agent_v - core.nominal_v) / OFFSET_V_SCALE_MPS
-    out[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES * core.N] = slots.reshape(B, -1)
+    out[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES * k] = slots.reshape(B, -1)
     return np.clip(out, -CLIP, CLIP).astype(np.float32)
