@@ -94,7 +94,7 @@ env:
   max_steps: 1000
   observation: relative
   obs_debris: 100
-  relative_slots: null
+  relative_slots: 8
   station_keeping_tolerance_m: 50000.0
   threat_horizon_s: 3600.0
   position_scale_m: 100000.0
