@@ -4,9 +4,9 @@ Actions {0, +-a0 ex, +-a0 ey, +-a0 ez} (satavoid.controllers.learned.dqn_action_
 a0 = params.training.dqn.a0), MLP [64, 64], the same train reward, curriculum, validation,
 tracking and checkpoints as PPO (satavoid.training.common); hyperparameters from
 params.training.dqn. Resume checkpoints include the replay buffer (its filled part), so a
-resumed run is the uninterrupted one; at the default 200k transitions of 1,607 float32
-observations (and as many next observations) that is up to ~2.6 GB per checkpoint in the
-cache directory.
+resumed run is the uninterrupted one; at the default 200k transitions of 135 float32
+observations (env.relative_slots 8; and as many next observations) that is ~0.2 GB per
+checkpoint in the cache directory (~2.6 GB with all 100 slots).
 """
 
 from __future__ import annotations
