@@ -66,13 +66,10 @@ def approaching(d: np.ndarray, t_star: np.ndarray, horizon_s: float) -> np.ndarr
     return (t_star > 0) & (t_star <= horizon_s) & np.isfinite(d)
 
 
-def top_threat(d, t_star, miss, horizon_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per episode, the approaching object with the smallest projected miss: (index, miss);
-    (-1, inf) when nothing approaches within horizon_s."""
-    key = np.where(approaching(d, t_star, horizon_s), miss, np.inf)
-    idx = np.argmin(key, axis=1)
-    m = np.take_along_axis(key, idx[:, None], axis=1)[:, 0]
-    return np.where(np.isfinite(m), idx, -1), m
+def top_threat_miss(d, t_star, miss, horizon_s: float) -> np.ndarray:
+    """Per episode, the smallest projected miss among the objects approaching within
+    horizon_s (inf when nothing approaches)."""
+    return np.where(approaching(d, t_star, horizon_s), miss, np.inf).min(axis=1, initial=np.inf)
 
 
 class BatchedCore:
@@ -264,7 +261,7 @@ class BatchedCore:
         nearest = np.argmin(d_now, axis=1)
         has = np.isfinite(np.take_along_axis(d_now, nearest[:, None], axis=1)[:, 0])
         if self.params.reward.projected_miss_of == "threat":
-            _, d_pm = top_threat(d_now, t_star, miss, self.params.env.threat_horizon_s)
+            d_pm = top_threat_miss(d_now, t_star, miss, self.params.env.threat_horizon_s)
         else:
             d_pm = np.where(has, np.take_along_axis(miss, nearest[:, None], axis=1)[:, 0],
                             np.inf)
@@ -325,5 +322,5 @@ def no_action_collides(params: Params, blueprints: list[Blueprint]) -> np.ndarra
 
 
 __all__ = ["BatchedCore", "StepResult", "OUTCOMES", "COMPONENTS", "threat_geometry",
-           "approaching", "top_threat",
+           "approaching", "top_threat_miss",
            "no_action_collides", "RUNNING", "SUCCESS", "COLLISION", "FUEL_DEPLETED", "TIMEOUT"]

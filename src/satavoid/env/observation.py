@@ -71,7 +71,14 @@ def observe(core) -> np.ndarray:
 
     rel_r, rel_v, d, t_star, miss, _ = core.geometry_full()
     horizon = p.env.threat_horizon_s
-    order = threat_order(d, t_star, miss, horizon)
+    # the shown slots only, most threatening first: features are built for these k
+    k = min(relative_slots(p), core.N)
+    order = threat_order(d, t_star, miss, horizon)[:, :k]
+
+    def pick(x):
+        return np.take_along_axis(x, order if x.ndim == 2 else order[..., None], axis=1)
+
+    rel_r, rel_v, t_star, miss, mask = map(pick, (rel_r, rel_v, t_star, miss, core.mask))
     basis = rtn_basis(core.agent_r, core.agent_v)  # (B, 3, 3)
     rr = np.einsum("bij,bnj->bni", basis, rel_r) / p.env.position_scale_m
     rv = np.einsum("bij,bnj->bni", basis, rel_v) / p.env.velocity_scale_mps
@@ -85,12 +92,10 @@ def observe(core) -> np.ndarray:
     um = mv / np.maximum(np.linalg.norm(mv, axis=-1, keepdims=True), 1e-300)
     slots = np.concatenate(
         [rr, rv, uv, um, lspeed[..., None], lmiss[..., None], tca[..., None],
-         core.mask[..., None].astype(float)],
+         mask[..., None].astype(float)],
         axis=-1,
     )
-    slots = np.where(core.mask[..., None], slots, 0.0)
-    k = min(relative_slots(p), core.N)
-    slots = np.take_along_axis(slots, order[:, :k, None], axis=1)
+    slots = np.where(mask[..., None], slots, 0.0)
     out = np.zeros((B, obs_dim(p)))
     out[:, 0] = fuel_frac
     nb = rtn_basis(core.nominal_r, core.nominal_v)
