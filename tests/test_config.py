@@ -53,3 +53,23 @@ def test_params_are_frozen_and_hash_is_stable(tmp_path):
 def test_missing_file_is_clear(tmp_path):
     with pytest.raises(ConfigError, match="not found"):
         load_params(tmp_path / "nope.yaml")
+
+
+def test_partial_hash_covers_only_its_keys():
+    from pathlib import Path
+
+    from satavoid.scenario.store import BLUEPRINT_PARAM_KEYS
+
+    p = Params()
+    keys = BLUEPRINT_PARAM_KEYS
+    # a training knob leaves the blueprint hash alone; a scenario or env.max_steps knob moves it
+    assert parse_params({"training": {"ppo": {"seed": 99}}}).hash(keys) == p.hash(keys)
+    assert parse_params({"training": {"ppo": {"seed": 99}}}).hash() != p.hash()
+    assert parse_params({"scenario": {"margin_m": 6.0}}).hash(keys) != p.hash(keys)
+    assert parse_params({"env": {"max_steps": 500}}).hash(keys) != p.hash(keys)
+    assert parse_params({"env": {"position_scale_m": 1.0}}).hash(keys) == p.hash(keys)
+    with pytest.raises(KeyError, match="env.nope"):
+        p.hash(("env.nope",))
+    # the keys are exactly the build_blueprints stage's params in dvc.yaml
+    dvc = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())
+    assert tuple(dvc["stages"]["build_blueprints"]["params"]) == keys

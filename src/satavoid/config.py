@@ -423,9 +423,24 @@ class Params(_Model):
             )
         return self
 
-    def hash(self) -> str:
-        """Stable short hash of the resolved params (for MLflow tags and reports)."""
-        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+    def hash(self, keys: tuple[str, ...] | None = None) -> str:
+        """Stable short hash of the resolved params (for MLflow tags and reports).
+
+        With `keys` (dotted paths such as "scenario" or "env.max_steps"), only those
+        entries count, so an output that depends on part of the params (the blueprints)
+        does not change when an unrelated knob does. An unknown key is an error."""
+        full = self.model_dump(mode="json")
+        if keys is not None:
+            sub: dict[str, Any] = {}
+            for key in keys:
+                node: Any = full
+                for part in key.split("."):
+                    if not isinstance(node, dict) or part not in node:
+                        raise KeyError(f"params have no key {key!r}")
+                    node = node[part]
+                sub[key] = node
+            full = sub
+        blob = json.dumps(full, sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
     def flat(self) -> dict[str, Any]:

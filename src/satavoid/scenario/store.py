@@ -12,6 +12,9 @@ from satavoid.config import Params
 from satavoid.scenario.blueprint import SCHEMA_VERSION, BlueprintError, read_parquet, write_parquet
 from satavoid.scenario.generator import SPLITS, ScenarioGenerator
 
+# The params the blueprints depend on: the build_blueprints stage's `params:` in dvc.yaml.
+BLUEPRINT_PARAM_KEYS = ("seed", "physics", "scenario", "env.max_steps", "env.obs_debris")
+
 
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
@@ -24,7 +27,7 @@ def build_all(params: Params, out_dir: str | Path, progress: bool = True) -> dic
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     gen = ScenarioGenerator(params)
-    manifest = {"schema_version": SCHEMA_VERSION, "params_hash": params.hash(),
+    manifest = {"schema_version": SCHEMA_VERSION, "params_hash": params.hash(BLUEPRINT_PARAM_KEYS),
                 "source": params.scenario.source, "splits": {}}
     for split in SPLITS:
         bps = gen.build_split(split, progress=progress)
