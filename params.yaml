@@ -171,7 +171,6 @@ training:
     debris_radius_m: 100.0
   eval_every_steps: 20000
   reward_scale: 0.01
-  max_episode_steps: null
   validation_episodes: 50
   torch_threads: 1
   use_checkpoint: final
@@ -198,7 +197,8 @@ training:
     clip_range: 0.2
     target_kl: 0.01
     log_std_init: -0.5
-    action_deadband: 0.0
+    action_deadband: 0.05
+    max_episode_steps: 100
     seed: 7
   dqn:
     total_timesteps: 1000000
@@ -218,6 +218,7 @@ training:
     exploration_fraction: 0.1
     exploration_final_eps: 0.05
     max_grad_norm: 0.5
+    max_episode_steps: null
     seed: 11
     log_every_steps: 10000
 evaluation:

@@ -3,7 +3,8 @@
 Both runs use the same PPO (params.training.ppo: hyperparameters, n_envs, seed, torch
 threads) for the same number of steps, one after the other in one process. The dummy env
 has the same observation / action spaces, returns a preallocated zero observation and zero
-reward, and ends every episode after env.max_steps steps: what remains is SB3 + torch.
+reward, and ends every episode after the training episode length (training.ppo.max_episode_steps,
+else env.max_steps), as ours does: what remains is SB3 + torch.
 
 Reported per run: fps (timesteps / wall time of learn()), the env's own time (step + reset,
 timed by a wrapper), the train() time and the rest (policy inference, rollout buffer,
@@ -165,13 +166,14 @@ def main() -> None:
     cfg = params.training.ppo
     steps = args.steps or 3 * cfg.n_steps * cfg.n_envs
 
-    ours_env = SatAvoidVecEnv(params, cfg.n_envs, reward_set="train", split="train",
+    train_params = common.training_env_params(params, cfg)  # the training episode length
+    ours_env = SatAvoidVecEnv(train_params, cfg.n_envs, reward_set="train", split="train",
                               seed=common.env_seed(params))
     cur = common.Curriculum(params.training.curriculum)
     if cur.phases[0].stage is not None:
         ours_env.set_stage(cur.phases[0].stage)
     dummy_env = DummyVecEnv(cfg.n_envs, ours_env.observation_space, ours_env.action_space,
-                            params.env.max_steps)
+                            train_params.env.max_steps)
 
     pairs = {}
     for label, kl in (("matched_epochs", None), ("paper_target_kl", cfg.target_kl)):

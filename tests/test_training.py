@@ -323,3 +323,30 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     assert not np.array_equal(want, np.clip(out, -1, 1))  # the head changes something
     np.testing.assert_array_equal(SB3Policy(params, path, "ppo").act(core), want)
     np.testing.assert_array_equal(common.Validator(params, 3, "ppo").actions(model, obs), want)
+
+
+def test_training_episodes_are_truncated_at_max_episode_steps(workspace):
+    """training.<algo>.max_episode_steps ends that algorithm's training episodes early as a
+    time-limit truncation (SB3 bootstraps the value from terminal_observation); a value at or
+    above env.max_steps, or None, leaves env.max_steps; validation/evaluation params are never
+    touched."""
+    base = tiny_params(workspace)
+    ppo_cfg = base.training.ppo.model_copy(update={"max_episode_steps": 8})
+    p = base.model_copy(update={"training": base.training.model_copy(update={"ppo": ppo_cfg})})
+    tp = common.training_env_params(p, p.training.ppo)
+    assert tp.env.max_steps == 8 and p.env.max_steps == 30
+    assert tp.hash() != p.hash() and tp.training == p.training
+    assert common.training_env_params(p, p.training.dqn).env.max_steps == 30  # dqn: None
+    for n in (None, 30, 200):
+        cfg = base.training.ppo.model_copy(update={"max_episode_steps": n})
+        assert common.training_env_params(base, cfg).env.max_steps == 30
+    env = SatAvoidVecEnv(tp, 3, reward_set="train", split="train", seed=5)
+    env.reset()
+    for step in range(1, 9):
+        obs, _, done, infos = env.step(np.zeros((3, 3)))
+        if step < 8:
+            assert not done.any()  # the threat arrives at step ~20: nothing ends before 8
+    assert done.all()
+    for info in infos:
+        assert info["TimeLimit.truncated"] is True and info["episode"]["l"] == 8
+        assert info["terminal_observation"].shape == obs.shape[1:]

@@ -320,6 +320,14 @@ class PPOConfig(_Model):
     log_std_init: float = 0.0  # SB3's default (the paper does not say)
     # action head: per-component deadband of the throttle (satavoid.env.action); 0 = paper
     action_deadband: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    # training episodes end (truncated, value-bootstrapped) after this many control steps;
+    # None, or a value >= env.max_steps: env.max_steps. Validation and evaluation always run
+    # env.max_steps. The paper does not give its training episode length.
+    # 100: the threat arrives at step ~20, so 1M steps hold 10,000 training encounters
+    # instead of 1,000; with the 0.05 deadband (params.yaml) 5 seeds collide 0-3 times in
+    # 1,000 eval episodes at 13-81 m/s, against 5-11 times with 1,000-step episodes
+    # (README "Results")
+    max_episode_steps: PosInt | None = 100
     seed: Seed = 7
 
 
@@ -339,6 +347,10 @@ class DQNConfig(_Model):
     exploration_fraction: Prob = 0.1
     exploration_final_eps: Prob = 0.05
     max_grad_norm: PosFloat = 0.5
+    # training episodes end (truncated, value-bootstrapped) after this many control steps;
+    # None, or a value >= env.max_steps: env.max_steps. Validation and evaluation always run
+    # env.max_steps. The paper does not give its training episode length.
+    max_episode_steps: PosInt | None = None  # DQN did worse with 200-step episodes
     seed: Seed = 11
     log_every_steps: PosInt = 10_000  # progress.csv / MLflow row interval (PPO: every rollout)
 
@@ -356,9 +368,6 @@ class TrainingConfig(_Model):
     # the learner sees reward * reward_scale (returns of O(1e3) leave PPO's value head with
     # explained variance 0); logged rewards and metrics stay unscaled
     reward_scale: PosFloat = 0.01
-    # training episodes end after this many control steps (None: env.max_steps); validation
-    # and evaluation always run env.max_steps
-    max_episode_steps: PosInt | None = None
     validation_episodes: PosInt = 50
     torch_threads: PosInt = 1
     use_checkpoint: Literal["best", "final"] = "best"

@@ -112,10 +112,12 @@ def env_seed(params: Params) -> int:
 
 
 # --------------------------------------------------------------------------- atomic files
-def training_env_params(params: Params) -> Params:
-    """Params of the training envs: env.max_steps replaced by training.max_episode_steps."""
-    n = params.training.max_episode_steps
-    if n is None or n == params.env.max_steps:
+def training_env_params(params: Params, cfg) -> Params:
+    """Params of the training envs of an algorithm (cfg: training.ppo or training.dqn):
+    env.max_steps replaced by cfg.max_episode_steps when that is shorter (a training
+    episode never outlasts the blueprint's horizon)."""
+    n = cfg.max_episode_steps
+    if n is None or n >= params.env.max_steps:
         return params
     return params.model_copy(update={"env": params.env.model_copy(update={"max_steps": n})})
 
@@ -675,7 +677,7 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
     _clear_outputs(out_dir)
     best_path = work_dir / "best.zip"
 
-    base = SatAvoidVecEnv(training_env_params(params), cfg.n_envs, reward_set="train",
+    base = SatAvoidVecEnv(training_env_params(params, cfg), cfg.n_envs, reward_set="train",
                           split="train", seed=env_seed(params), reward_scale=tr.reward_scale)
     env = spec.wrap_env(base)
     tb = str(work_dir / "tensorboard") if tr.tensorboard else None
