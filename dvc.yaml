@@ -53,7 +53,6 @@ stages:
       - training.use_checkpoint
       - training.tensorboard
       - training.reward_scale
-      - training.max_episode_steps
       - training.env_seed
       - training.ppo
     outs:
@@ -81,7 +80,6 @@ stages:
       - training.use_checkpoint
       - training.tensorboard
       - training.reward_scale
-      - training.max_episode_steps
       - training.env_seed
       - training.dqn
     outs:

@@ -73,3 +73,23 @@ def test_partial_hash_covers_only_its_keys():
     # the keys are exactly the build_blueprints stage's params in dvc.yaml
     dvc = yaml.safe_load((Path(__file__).parents[1] / "dvc.yaml").read_text())
     assert tuple(dvc["stages"]["build_blueprints"]["params"]) == keys
+
+
+def test_every_dvc_stage_param_exists_in_params_yaml():
+    """A params key listed in dvc.yaml that params.yaml lacks stops `dvc repro` mid-run."""
+    from pathlib import Path
+
+    root = Path(__file__).parents[1]
+    dvc = yaml.safe_load((root / "dvc.yaml").read_text())
+    data = yaml.safe_load((root / "params.yaml").read_text())
+    missing = []
+    for name, stage in dvc["stages"].items():
+        for key in stage.get("params", []):
+            assert isinstance(key, str), (name, key)
+            node = data
+            for part in key.split("."):
+                if not isinstance(node, dict) or part not in node:
+                    missing.append(f"{name}: {key}")
+                    break
+                node = node[part]
+    assert not missing, missing

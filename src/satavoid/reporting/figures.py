@@ -934,11 +934,15 @@ def training_curves(ctx: FigureContext) -> list[Path]:
     for col, algo in enumerate(algos):
         prog, val = logs[algo]
         name = display_name(algo)
+        # training episodes may be shorter than validation's (training.<algo>.max_episode_steps)
+        cap = getattr(ctx.params.training, algo).max_episode_steps
+        ep_steps = min(cap, ctx.params.env.max_steps) if cap else ctx.params.env.max_steps
         for row, (df, ycol, ylabel, title, scale) in enumerate((
                 (prog, "ep_rew_mean", "mean episode reward (training coefficients)",
-                 f"{name}: training reward (per rollout)", 1.0),
+                 f"{name}: training reward (per rollout, {ep_steps}-step episodes)", 1.0),
                 (val, "success_rate", "validation success rate (%)",
-                 f"{name}: validation success rate (deterministic)", 100.0))):
+                 f"{name}: validation success rate (deterministic, "
+                 f"{ctx.params.env.max_steps}-step episodes)", 100.0))):
             ax = axes[row][col]
             ax.set_title(title)
             ax.set_xlabel("environment steps")
