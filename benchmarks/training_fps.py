@@ -166,7 +166,7 @@ def main() -> None:
     cfg = params.training.ppo
     steps = args.steps or 3 * cfg.n_steps * cfg.n_envs
 
-    train_params = common.training_env_params(params, cfg)  # the training episode length
+    train_params = common.training_env_params(params, "ppo")  # the training episode length
     ours_env = SatAvoidVecEnv(train_params, cfg.n_envs, reward_set="train", split="train",
                               seed=common.env_seed(params))
     cur = common.Curriculum(params.training.curriculum)

@@ -333,13 +333,15 @@ def test_training_episodes_are_truncated_at_max_episode_steps(workspace):
     base = tiny_params(workspace)
     ppo_cfg = base.training.ppo.model_copy(update={"max_episode_steps": 8})
     p = base.model_copy(update={"training": base.training.model_copy(update={"ppo": ppo_cfg})})
-    tp = common.training_env_params(p, p.training.ppo)
+    tp = common.training_env_params(p, "ppo")
     assert tp.env.max_steps == 8 and p.env.max_steps == 30
     assert tp.hash() != p.hash() and tp.training == p.training
-    assert common.training_env_params(p, p.training.dqn).env.max_steps == 30  # dqn: None
+    assert common.training_env_params(p, "dqn").env.max_steps == 30  # dqn: None
     for n in (None, 30, 200):
         cfg = base.training.ppo.model_copy(update={"max_episode_steps": n})
-        assert common.training_env_params(base, cfg).env.max_steps == 30
+        q = base.model_copy(update={"training": base.training.model_copy(update={"ppo": cfg})})
+        assert common.training_env_params(q, "ppo").env.max_steps == 30
+        assert q.training_episode_steps("ppo") == 30
     env = SatAvoidVecEnv(tp, 3, reward_set="train", split="train", seed=5)
     env.reset()
     for step in range(1, 9):

@@ -320,8 +320,9 @@ class PPOConfig(_Model):
     log_std_init: float = 0.0  # SB3's default (the paper does not say)
     # action head: per-component deadband of the throttle (satavoid.env.action); 0 = paper
     action_deadband: Annotated[float, Field(ge=0, lt=1)] = 0.0
-    # training episodes end (truncated, value-bootstrapped) after this many control steps;
-    # None, or a value >= env.max_steps: env.max_steps. Validation and evaluation always run
+    # training episodes end (truncated, value-bootstrapped) after this many control steps
+    # (Params.training_episode_steps); None, or a value >= env.max_steps: env.max_steps.
+    # Validation and evaluation always run
     # env.max_steps. The paper does not give its training episode length.
     # 100: the threat arrives at step ~20, so 1M steps hold 10,000 training encounters
     # instead of 1,000; with the 0.05 deadband (params.yaml) 5 seeds collide 0-3 times in
@@ -347,10 +348,9 @@ class DQNConfig(_Model):
     exploration_fraction: Prob = 0.1
     exploration_final_eps: Prob = 0.05
     max_grad_norm: PosFloat = 0.5
-    # training episodes end (truncated, value-bootstrapped) after this many control steps;
-    # None, or a value >= env.max_steps: env.max_steps. Validation and evaluation always run
-    # env.max_steps. The paper does not give its training episode length.
-    max_episode_steps: PosInt | None = None  # DQN did worse with 200-step episodes
+    # as training.ppo.max_episode_steps (Params.training_episode_steps); DQN did worse with
+    # 200-step episodes than with env.max_steps
+    max_episode_steps: PosInt | None = None
     seed: Seed = 11
     log_every_steps: PosInt = 10_000  # progress.csv / MLflow row interval (PPO: every rollout)
 
@@ -431,6 +431,12 @@ class Params(_Model):
                 f"({self.env.obs_debris}): the observation could not hold every debris"
             )
         return self
+
+    def training_episode_steps(self, algo: Literal["ppo", "dqn"]) -> int:
+        """Length of `algo`'s training episodes: training.<algo>.max_episode_steps, capped
+        at env.max_steps (a training episode never outlasts the blueprint's horizon)."""
+        n = getattr(self.training, algo).max_episode_steps
+        return self.env.max_steps if n is None else min(n, self.env.max_steps)
 
     def hash(self, keys: tuple[str, ...] | None = None) -> str:
         """Stable short hash of the resolved params (for MLflow tags and reports).

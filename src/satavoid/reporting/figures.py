@@ -934,9 +934,7 @@ def training_curves(ctx: FigureContext) -> list[Path]:
     for col, algo in enumerate(algos):
         prog, val = logs[algo]
         name = display_name(algo)
-        # training episodes may be shorter than validation's (training.<algo>.max_episode_steps)
-        cap = getattr(ctx.params.training, algo).max_episode_steps
-        ep_steps = min(cap, ctx.params.env.max_steps) if cap else ctx.params.env.max_steps
+        ep_steps = ctx.params.training_episode_steps(algo)  # may be shorter than validation's
         for row, (df, ycol, ylabel, title, scale) in enumerate((
                 (prog, "ep_rew_mean", "mean episode reward (training coefficients)",
                  f"{name}: training reward (per rollout, {ep_steps}-step episodes)", 1.0),

@@ -112,12 +112,11 @@ def env_seed(params: Params) -> int:
 
 
 # --------------------------------------------------------------------------- atomic files
-def training_env_params(params: Params, cfg) -> Params:
-    """Params of the training envs of an algorithm (cfg: training.ppo or training.dqn):
-    env.max_steps replaced by cfg.max_episode_steps when that is shorter (a training
-    episode never outlasts the blueprint's horizon)."""
-    n = cfg.max_episode_steps
-    if n is None or n >= params.env.max_steps:
+def training_env_params(params: Params, algo: str) -> Params:
+    """Params of `algo`'s training envs: env.max_steps replaced by its training episode
+    length (Params.training_episode_steps)."""
+    n = params.training_episode_steps(algo)
+    if n == params.env.max_steps:
         return params
     return params.model_copy(update={"env": params.env.model_copy(update={"max_steps": n})})
 
@@ -677,7 +676,7 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
     _clear_outputs(out_dir)
     best_path = work_dir / "best.zip"
 
-    base = SatAvoidVecEnv(training_env_params(params, cfg), cfg.n_envs, reward_set="train",
+    base = SatAvoidVecEnv(training_env_params(params, algo), cfg.n_envs, reward_set="train",
                           split="train", seed=env_seed(params), reward_scale=tr.reward_scale)
     env = spec.wrap_env(base)
     tb = str(work_dir / "tensorboard") if tr.tensorboard else None
