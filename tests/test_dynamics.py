@@ -257,6 +257,40 @@ def test_ephemeris_interpolation_error_is_bounded(epoch):
     np.testing.assert_allclose(nodes, table[: len(nodes)], rtol=0, atol=1e-6)
 
 
+def _astropy_states(times: Time) -> np.ndarray:
+    """Reference: astropy's public API, the geocentric difference of barycentric states."""
+    from astropy.coordinates import get_body_barycentric_posvel, solar_system_ephemeris
+
+    with solar_system_ephemeris.set("builtin"):
+        er, ev = get_body_barycentric_posvel("earth", times)
+        sr, sv = get_body_barycentric_posvel("sun", times)
+        mr, mv = get_body_barycentric_posvel("moon", times)
+    return np.concatenate([(sr - er).xyz.to_value(u.m).T, (sv - ev).xyz.to_value(u.m / u.s).T,
+                           (mr - er).xyz.to_value(u.m).T, (mv - ev).xyz.to_value(u.m / u.s).T],
+                          axis=1)
+
+
+def test_builtin_ephemeris_is_bit_identical_to_astropy():
+    """The direct ERFA path must reproduce astropy bit for bit (blueprints and trained
+    weights depend on it), across the epochs the scenarios draw (a year from 2024-12-03,
+    whole seconds) and a leap-second-free span of decades, at every node count."""
+    rng = np.random.default_rng(20261213)
+    base = Time(EPOCH, scale="utc")
+    for i in range(400):
+        span_s = 365 * DAY_S if i % 2 else 30 * 365 * DAY_S
+        epoch = base + int(rng.uniform(-span_s / 2, span_s)) * u.s
+        epoch = Time(epoch.strftime("%Y-%m-%dT%H:%M:%S"), format="isot", scale="utc")
+        times = epoch + (np.arange(int(rng.integers(1, 50))) * GRID_S) * u.s
+        ours = E.body_states_gcrs(times)
+        ref = _astropy_states(times)
+        assert ours.shape == ref.shape == (len(times), E.TABLE_WIDTH)
+        np.testing.assert_array_equal(ours, ref, err_msg=f"epoch {epoch.isot}")
+    # and a table through the cache equals the reference at its nodes
+    table = E.ephemeris_table("2025-07-04T12:34:56", 3 * GRID_S, GRID_S)
+    nodes = Time("2025-07-04T12:34:56", scale="utc") + (np.arange(len(table)) * GRID_S) * u.s
+    np.testing.assert_array_equal(table, _astropy_states(nodes))
+
+
 def test_ephemeris_table_rejects_bad_duration():
     with pytest.raises(ValueError):
         E.ephemeris_table(EPOCH, -1.0)
