@@ -18,7 +18,13 @@ headline comparison (`matched_epochs`) therefore runs both with target_kl off, i
 n_epochs per update and identical gradient work; `paper_target_kl` repeats the pair with
 the params' target_kl for reference. `epochs_run` records what each run did.
 
-    python benchmarks/training_fps.py [--steps 49152] [--params params.yaml]
+'ours' is our env as train_ppo runs it, with training.prefetch_scenarios: a background process
+drawing the next scenarios (satavoid.env.prefetch: torch uses one thread, the second core
+would idle); 'ours_inline_draws' is the same env drawing every scenario on the learner's
+core, reported beside it. The matched-epochs pair is repeated (--repeats, default 3, back
+to back) and the median repeat is the headline.
+
+    python benchmarks/training_fps.py [--steps 49152] [--repeats 3] [--params params.yaml]
 -> benchmarks/results/training_fps.json
 """
 
@@ -42,35 +48,51 @@ RESULTS = Path(__file__).resolve().parent / "results" / "training_fps.json"
 
 
 class DummyVecEnv(VecEnv):
-    """Zero-cost env of the given spaces: zero observations and rewards, fixed-length episodes."""
+    """Zero-cost env of the given spaces with fixed-length episodes. Its observations and
+    rewards are zeros, or (`replay`) a recording of our env's, served in a cycle: PPO's
+    train() time depends on the data (on all-zero data it was ~15% slower than on ours for
+    the same epochs and shapes), so the replayed data make the comparison the env's cost
+    alone."""
 
-    def __init__(self, n_envs: int, observation_space, action_space, episode_steps: int):
+    def __init__(self, n_envs: int, observation_space, action_space, episode_steps: int,
+                 replay: tuple[np.ndarray, np.ndarray] | None = None):
         super().__init__(n_envs, observation_space, action_space)
         self.episode_steps = int(episode_steps)
-        self._obs = np.zeros((n_envs,) + observation_space.shape, dtype=np.float32)
-        self._rew = np.zeros(n_envs, dtype=np.float32)
+        if replay is None:
+            obs = np.zeros((1, n_envs) + observation_space.shape, dtype=np.float32)
+            rew = np.zeros((1, n_envs), dtype=np.float32)
+        else:
+            obs, rew = (np.ascontiguousarray(x, dtype=np.float32) for x in replay)
+        self._obs_seq, self._rew_seq = obs, rew
+        self._k = 0
         self._t = 0
         self.render_mode = None
 
+    def _next(self):
+        self._k = (self._k + 1) % len(self._obs_seq)
+        return self._obs_seq[self._k].copy(), self._rew_seq[self._k].copy()
+
     def reset(self):
         self._t = 0
-        return self._obs.copy()
+        self._k = 0
+        return self._obs_seq[0].copy()
 
     def step_async(self, actions) -> None:
         pass
 
     def step_wait(self):
         self._t += 1
+        obs, rew = self._next()
         if self._t >= self.episode_steps:
             self._t = 0
             done = np.ones(self.num_envs, dtype=bool)
-            infos = [{"terminal_observation": self._obs[i], "TimeLimit.truncated": True,
+            infos = [{"terminal_observation": obs[i], "TimeLimit.truncated": True,
                       "episode": {"r": 0.0, "l": self.episode_steps}}
                      for i in range(self.num_envs)]
         else:
             done = np.zeros(self.num_envs, dtype=bool)
             infos = [{} for _ in range(self.num_envs)]
-        return self._obs.copy(), self._rew.copy(), done, infos
+        return obs, rew, done, infos
 
     def close(self) -> None:
         pass
@@ -160,6 +182,10 @@ def main() -> None:
     ap.add_argument("--params", default=None)
     ap.add_argument("--steps", type=int, default=None,
                     help="timesteps per run (default: 3 rollouts = 3 * n_steps * n_envs)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="back-to-back ours / dummy pairs; the median overhead is the headline")
+    ap.add_argument("--prefetch", choices=("on", "off"), default=None,
+                    help="override training.prefetch_scenarios for 'ours'")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
     params = load_params(args.params)
@@ -167,38 +193,77 @@ def main() -> None:
     steps = args.steps or 3 * cfg.n_steps * cfg.n_envs
 
     train_params = common.training_env_params(params, "ppo")  # the training episode length
-    ours_env = SatAvoidVecEnv(train_params, cfg.n_envs, reward_set="train", split="train",
-                              seed=common.env_seed(params))
+    workers = (params.training.prefetch_scenarios if args.prefetch is None
+               else args.prefetch == "on")
     cur = common.Curriculum(params.training.curriculum)
-    if cur.phases[0].stage is not None:
-        ours_env.set_stage(cur.phases[0].stage)
+
+    def make_ours(prefetch: bool) -> SatAvoidVecEnv:
+        env = SatAvoidVecEnv(train_params, cfg.n_envs, reward_set="train", split="train",
+                             seed=common.env_seed(params), prefetch=prefetch)
+        if cur.phases[0].stage is not None:
+            env.set_stage(cur.phases[0].stage)
+        return env
+
+    ours_env = make_ours(workers)  # as train_ppo runs it (training.prefetch_scenarios)
+    inline_env = make_ours(False) if workers else ours_env  # every draw on the learner's core
     dummy_env = DummyVecEnv(cfg.n_envs, ours_env.observation_space, ours_env.action_space,
                             train_params.env.max_steps)
 
-    pairs = {}
-    for label, kl in (("matched_epochs", None), ("paper_target_kl", cfg.target_kl)):
-        p = with_target_kl(params, kl)
-        ours_env.seed(common.env_seed(params))
-        ours = measure(p, ours_env, steps)
-        dummy = measure(p, dummy_env, steps)
-        pairs[label] = {"target_kl": kl, "ours": ours, "dummy": dummy,
-                        "env_overhead": 1.0 - ours["fps"] / dummy["fps"]}
-        print(f"[{label}] ours {ours['fps']:7.1f} fps (env {ours['env_share']:.1%} of wall, "
-              f"train {ours['train_share']:.1%}, {ours['epochs_run']} epochs) | dummy "
-              f"{dummy['fps']:7.1f} fps ({dummy['epochs_run']} epochs) | overhead "
-              f"{pairs[label]['env_overhead']:.1%}", flush=True)
-    head = pairs["matched_epochs"]
+    def run(env, p) -> dict:
+        if env is not dummy_env:
+            env.seed(common.env_seed(params))
+        return measure(p, env, steps)
+
+    # headline: matched epochs, ours / dummy back to back, repeated; the median overhead
+    matched = with_target_kl(params, None)
+    reps = []
+    for k in range(args.repeats):
+        ours = run(ours_env, matched)
+        inline = run(inline_env, matched) if workers else ours
+        dummy = run(dummy_env, matched)
+        rep = {"ours": ours, "ours_inline_draws": inline, "dummy": dummy,
+               "env_overhead": 1.0 - ours["fps"] / dummy["fps"],
+               "env_overhead_inline_draws": 1.0 - inline["fps"] / dummy["fps"]}
+        reps.append(rep)
+        print(f"[matched_epochs {k + 1}/{args.repeats}] ours {ours['fps']:7.1f} fps (env "
+              f"{ours['env_share']:.1%} of wall, {ours['epochs_run']} epochs) | inline draws "
+              f"{inline['fps']:7.1f} | dummy {dummy['fps']:7.1f} fps | overhead "
+              f"{rep['env_overhead']:.1%} (inline draws {rep['env_overhead_inline_draws']:.1%})",
+              flush=True)
+    order = np.argsort([r["env_overhead"] for r in reps])
+    head = reps[int(order[len(order) // 2])]  # the median repeat
     overhead = head["env_overhead"]
+    inline_med = float(np.median([r["env_overhead_inline_draws"] for r in reps]))
+
+    # for reference: the params' target_kl (early stopping makes the dummy's updates shorter)
+    paper = with_target_kl(params, cfg.target_kl)
+    ours_kl, dummy_kl = run(ours_env, paper), run(dummy_env, paper)
+    paper_pair = {"target_kl": cfg.target_kl, "ours": ours_kl, "dummy": dummy_kl,
+                  "env_overhead": 1.0 - ours_kl["fps"] / dummy_kl["fps"]}
+    print(f"[paper_target_kl] ours {ours_kl['fps']:7.1f} fps ({ours_kl['epochs_run']} epochs) "
+          f"| dummy {dummy_kl['fps']:7.1f} fps ({dummy_kl['epochs_run']} epochs) | overhead "
+          f"{paper_pair['env_overhead']:.1%}", flush=True)
+    hits = ours_env._prefetch.hits if ours_env._prefetch is not None else 0
+    misses = ours_env._prefetch.misses if ours_env._prefetch is not None else 0
+    for env in {id(e): e for e in (ours_env, inline_env)}.values():
+        env.close()
     result = {
         "benchmark": "ppo_training_fps",
         "steps_per_run": steps,
+        "repeats": args.repeats,
+        "prefetch_scenarios": workers,
+        "prefetch_hits": hits,
+        "prefetch_misses": misses,
         "fps_ours": head["ours"]["fps"],
         "fps_dummy": head["dummy"]["fps"],
         "env_overhead": overhead,
+        "env_overhead_all": [r["env_overhead"] for r in reps],
+        "env_overhead_inline_draws": inline_med,
+        "env_overhead_inline_draws_all": [r["env_overhead_inline_draws"] for r in reps],
         "env_share_of_wall": head["ours"]["env_share"],
         "env_overhead_target": 0.25,
         "meets_target": bool(overhead < 0.25),
-        "runs": pairs,
+        "runs": {"matched_epochs": reps, "paper_target_kl": paper_pair},
         "env_stage": cur.phases[0].name,
         "obs_dim": int(ours_env.observation_space.shape[0]),
         "n_envs": cfg.n_envs,
@@ -210,8 +275,8 @@ def main() -> None:
     }
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     common.atomic_write_json(args.out, result)
-    print(f"env overhead = 1 - fps_ours / fps_dummy = {overhead:.1%} (target < 25%) "
-          f"-> {args.out}")
+    print(f"env overhead = 1 - fps_ours / fps_dummy = {overhead:.1%}, median of {args.repeats} "
+          f"(target < 25%); with every draw inline {inline_med:.1%} -> {args.out}")
 
 
 if __name__ == "__main__":

@@ -273,12 +273,12 @@ def _astropy_states(times: Time) -> np.ndarray:
 def test_builtin_ephemeris_is_bit_identical_to_astropy():
     """The direct ERFA path must reproduce astropy bit for bit (blueprints and trained
     weights depend on it), across the epochs the scenarios draw (a year from 2024-12-03,
-    whole seconds) and a leap-second-free span of decades, at every node count."""
+    whole seconds) and the 25 years before (leap seconds included), at every node count."""
     rng = np.random.default_rng(20261213)
     base = Time(EPOCH, scale="utc")
     for i in range(400):
-        span_s = 365 * DAY_S if i % 2 else 30 * 365 * DAY_S
-        epoch = base + int(rng.uniform(-span_s / 2, span_s)) * u.s
+        lo, hi = (0.0, 365 * DAY_S) if i % 2 else (-25 * 365 * DAY_S, 0.0)  # no future UTC
+        epoch = base + int(rng.uniform(lo, hi)) * u.s
         epoch = Time(epoch.strftime("%Y-%m-%dT%H:%M:%S"), format="isot", scale="utc")
         times = epoch + (np.arange(int(rng.integers(1, 50))) * GRID_S) * u.s
         ours = E.body_states_gcrs(times)
@@ -466,3 +466,30 @@ def test_segment_min_distance_on_a_real_crossing_at_geo(day_table):
     assert true_min == pytest.approx(20.0, abs=1e-3)
     assert d == pytest.approx(true_min, abs=1e-3)
     assert s == pytest.approx(0.37, abs=1e-4)
+
+
+# ----------------------------------------------------------------------------- RTN frame
+def test_rtn_basis_is_the_right_handed_orbit_frame_bit_for_bit():
+    """Rows R = r/|r|, T = N x R, N = h/|h|: orthonormal, right-handed, T along the motion;
+    and bit-identical to the numpy expressions (np.cross, np.linalg.norm) the kernel
+    replaced, since observations, RTN thrust and so the trained weights depend on it."""
+    rng = np.random.default_rng(5)
+    r = rng.normal(size=(5000, 3)) * C.R_GEO_M
+    v = rng.normal(size=(5000, 3)) * 3.0e3
+    basis = D.rtn_basis(r, v)
+    rh = r / np.linalg.norm(r, axis=-1, keepdims=True)
+    h = np.cross(r, v)
+    nh = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    ref = np.stack([rh, np.cross(nh, rh), nh], axis=-2)
+    np.testing.assert_array_equal(basis, ref)
+    eye = np.einsum("bij,bkj->bik", basis, basis)
+    np.testing.assert_allclose(eye, np.broadcast_to(np.eye(3), eye.shape), atol=1e-15)
+    np.testing.assert_allclose(np.linalg.det(basis), 1.0, atol=1e-14)
+    assert (np.einsum("bi,bi->b", basis[:, 1], v) > 0).all()  # T points along the motion
+    # strided views (the core's agent rows), broadcasting and extra leading axes agree
+    rv = np.stack([r, v], axis=1)  # (n, 2, 3): rv[:, 0] is a strided view
+    np.testing.assert_array_equal(D.rtn_basis(rv[:, 0], rv[:, 1]), basis)
+    np.testing.assert_array_equal(D.rtn_basis(r.reshape(50, 100, 3), v.reshape(50, 100, 3)),
+                                  basis.reshape(50, 100, 3, 3))
+    np.testing.assert_array_equal(D.rtn_basis(r[0], v[:4]), D.rtn_basis(np.tile(r[0], (4, 1)),
+                                                                         v[:4]))

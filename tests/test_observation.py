@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from satavoid.env.core import BatchedCore
-from satavoid.env.observation import GLOBAL_FEATURES, SLOT_FEATURES, obs_dim, observe
+from satavoid.env.observation import (
+    CLIP,
+    GLOBAL_FEATURES,
+    SLOT_FEATURES,
+    obs_dim,
+    observe,
+    observe_f64,
+)
 from satavoid.scenario.generator import ScenarioGenerator
 from tests.conftest import make_params
 from tests.test_env import _blueprint, _geo_state
@@ -116,3 +123,101 @@ def test_relative_slots_keep_the_most_threatening_slots(params):
     with pytest.raises(ConfigError, match="relative_slots"):
         make_params({"env": {"obs_debris": 6, "relative_slots": 7},
                      "scenario": {"max_debris": 6, "n_debris": [3, 6]}})
+
+
+def _reference_observe(core):
+    """The `relative` observation in plain numpy (einsum, linalg.norm, where): the
+    expressions the env's kernels replaced, kept as the reference they must equal bit for
+    bit (trained weights depend on the observation's bits)."""
+    from satavoid.env.observation import (
+        OFFSET_SCALE_M,
+        OFFSET_V_SCALE_MPS,
+        SPEED_REF_MPS,
+        TCA_SCALE_S,
+        relative_slots,
+        threat_order,
+    )
+
+    p = core.params
+    rel_r, rel_v = core.relative()
+    d = np.linalg.norm(rel_r, axis=-1)
+    vv = np.einsum("bni,bni->bn", rel_v, rel_v)
+    rv_dot = np.einsum("bni,bni->bn", rel_r, rel_v)
+    t_star = np.maximum(-rv_dot / np.maximum(vv, 1e-300), 0.0)
+    miss = np.linalg.norm(rel_r + rel_v * t_star[..., None], axis=-1)
+    d = np.where(core.mask, d, np.inf)
+    miss = np.where(core.mask, miss, np.inf)
+    horizon = p.env.threat_horizon_s
+    k = min(relative_slots(p), core.N)
+    order = threat_order(d, t_star, miss, horizon)[:, :k]
+    geometry = (d, t_star, miss)
+
+    def pick(x):
+        return np.take_along_axis(x, order if x.ndim == 2 else order[..., None], axis=1)
+
+    rel_r, rel_v, t_star, miss, mask = map(pick, (rel_r, rel_v, t_star, miss, core.mask))
+    r, v = core.agent_r, core.agent_v
+    rh = r / np.linalg.norm(r, axis=-1, keepdims=True)
+    h = np.cross(r, v)
+    nh = h / np.linalg.norm(h, axis=-1, keepdims=True)
+    basis = np.stack([rh, np.cross(nh, rh), nh], axis=-2)
+    rr = np.einsum("bij,bnj->bni", basis, rel_r) / p.env.position_scale_m
+    rv = np.einsum("bij,bnj->bni", basis, rel_v) / p.env.velocity_scale_mps
+    lmiss = np.log10(1.0 + np.where(np.isfinite(miss), miss, 1e12) / core.r_eff[:, None]) / 3.0
+    tca = np.minimum(t_star, horizon) / TCA_SCALE_S
+    speed = np.linalg.norm(rv, axis=-1) * p.env.velocity_scale_mps
+    lspeed = np.log10(1.0 + speed / SPEED_REF_MPS) / 3.0
+    uv = rv / np.maximum(np.linalg.norm(rv, axis=-1, keepdims=True), 1e-300)
+    mv = np.einsum("bij,bnj->bni", basis, rel_r + rel_v * t_star[..., None])
+    um = mv / np.maximum(np.linalg.norm(mv, axis=-1, keepdims=True), 1e-300)
+    slots = np.concatenate([rr, rv, uv, um, lspeed[..., None], lmiss[..., None],
+                            tca[..., None], mask[..., None].astype(float)], axis=-1)
+    slots = np.where(mask[..., None], slots, 0.0)
+    from satavoid.astro.dynamics import rtn_basis
+
+    out = np.zeros((core.B, obs_dim(p)))
+    out[:, 0] = core.fuel / np.maximum(core.fuel0, 1e-12)
+    nb = rtn_basis(core.nominal_r, core.nominal_v)
+    out[:, 1:4] = np.einsum("bij,bj->bi", nb, core.agent_r - core.nominal_r) / OFFSET_SCALE_M
+    out[:, 4:7] = np.einsum("bij,bj->bi", nb, core.agent_v - core.nominal_v) / OFFSET_V_SCALE_MPS
+    out[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES * k] = slots.reshape(core.B, -1)
+    return out, geometry
+
+
+def assert_bits_equal(a, b, what=""):
+    """Equal bytes (so -0.0 != +0.0 and NaN payloads count), with numpy's report if not."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape, what
+    if a.tobytes() != b.tobytes():
+        np.testing.assert_array_equal(a, b, err_msg=what)
+        u = f"u{a.itemsize}"
+        bad = np.flatnonzero(a.reshape(-1).view(u) != b.reshape(-1).view(u))
+        raise AssertionError(f"{what}: equal values, different bits (signed zeros?) {bad[:5]}")
+
+
+@pytest.mark.parametrize("slots", [None, 3])
+def test_observation_kernels_equal_the_numpy_reference_bit_for_bit(slots):
+    """observe() (numba slot kernel, fused threat geometry) against the plain numpy
+    expressions, over drawn scenarios with random thrust, through the encounters: equal
+    bytes, not just close."""
+    from satavoid.env.core import threat_geometry
+
+    p = make_params({"env": {"max_steps": 40, "obs_debris": 12, "relative_slots": slots},
+                     "scenario": {"n_debris": [2, 12], "max_debris": 12}})
+    bps = ScenarioGenerator(p).build_split("validation", 6)
+    core = BatchedCore(p, 6, "train")
+    core.load(np.arange(6), bps)
+    rng = np.random.default_rng(11)
+    seen_masked = False
+    for step in range(30):
+        ref, (d, t_star, miss) = _reference_observe(core)
+        assert_bits_equal(observe_f64(core), ref, f"observation, step {step}")
+        assert_bits_equal(observe(core), np.clip(ref, -CLIP, CLIP).astype(np.float32))
+        rel_r, rel_v = core.relative()
+        d2, t_star2, miss2, _ = threat_geometry(rel_r, rel_v, core.mask)
+        assert_bits_equal(d2, d, "distance")
+        assert_bits_equal(t_star2, t_star, "t*")
+        assert_bits_equal(miss2, miss, "projected miss")
+        seen_masked |= bool((~core.mask).any())
+        core.step(rng.uniform(-1, 1, (6, 3)) * (step % 3 != 0))
+    assert seen_masked  # padded slots were part of the comparison

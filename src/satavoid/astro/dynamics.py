@@ -300,7 +300,7 @@ def thrust_and_fuel(
     a = np.clip(action, -1.0, 1.0) * max_thrust_mps2
     if basis is not None:  # action given in a local frame (rows of `basis`, e.g. RTN)
         a = np.einsum("bij,bi->bj", basis, a)
-    dv = np.linalg.norm(a, axis=-1) * interval_s
+    dv = norm3(a) * interval_s
     ve = isp_s * C.G0_MPS2
     dry = np.maximum(mass_kg - fuel_kg, 1e-12)
     dv_avail = ve * np.log(mass_kg / dry)
@@ -316,27 +316,51 @@ def thrust_and_fuel(
 
 
 # ----------------------------------------------------------------------------- geometry
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis (np.cross costs ~60 us on small arrays; this ~5 us)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
-    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
-    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-    return out
+def norm3(x: np.ndarray) -> np.ndarray:
+    """|x| over the last axis: np.linalg.norm(x, axis=-1)'s arithmetic (sqrt of the
+    add.reduce of x*x, so the same bits) without its argument handling, for the step loop."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
+
+
+@njit(cache=True)
+def _rtn_kernel(r, v, out):
+    """Per row k: R = r/|r|, N = (r x v)/|r x v|, T = N x R (the order of the numpy
+    expressions this replaced, so the bits are the same: tested)."""
+    for k in range(r.shape[0]):
+        x, y, z = r[k, 0], r[k, 1], r[k, 2]
+        a, b, c = v[k, 0], v[k, 1], v[k, 2]
+        nr = np.sqrt(x * x + y * y + z * z)
+        rx, ry, rz = x / nr, y / nr, z / nr
+        n0 = y * c - z * b
+        n1 = z * a - x * c
+        n2 = x * b - y * a
+        nn = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+        hx, hy, hz = n0 / nn, n1 / nn, n2 / nn
+        out[k, 0, 0] = rx
+        out[k, 0, 1] = ry
+        out[k, 0, 2] = rz
+        out[k, 1, 0] = hy * rz - hz * ry
+        out[k, 1, 1] = hz * rx - hx * rz
+        out[k, 1, 2] = hx * ry - hy * rx
+        out[k, 2, 0] = hx
+        out[k, 2, 1] = hy
+        out[k, 2, 2] = hz
 
 
 def rtn_basis(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rows (R, T, N) of the radial / along-track / cross-track frame, shape (..., 3, 3)."""
     r = np.asarray(r, float)
     v = np.asarray(v, float)
-    rh = r / np.sqrt(np.sum(r * r, axis=-1, keepdims=True))
-    n = _cross(r, v)
-    nh = n / np.sqrt(np.sum(n * n, axis=-1, keepdims=True))
-    out = np.empty(rh.shape[:-1] + (3, 3))
-    out[..., 0, :] = rh
-    out[..., 1, :] = _cross(nh, rh)
-    out[..., 2, :] = nh
-    return out
+    if r.ndim == 2 and r.shape == v.shape:  # the step loop's (B, 3) views: no copies
+        out = np.empty((len(r), 3, 3))
+        _rtn_kernel(r, v, out)
+        return out
+    shape = np.broadcast_shapes(r.shape, v.shape)
+    rf = np.ascontiguousarray(np.broadcast_to(r, shape)).reshape(-1, 3)
+    vf = np.ascontiguousarray(np.broadcast_to(v, shape)).reshape(-1, 3)
+    out = np.empty((len(rf), 3, 3))
+    _rtn_kernel(rf, vf, out)
+    return out.reshape(shape[:-1] + (3, 3))
 
 
 @njit(cache=True)
@@ -371,49 +395,110 @@ SEGMENT_GRID = 16  # sub-intervals scanned for sign changes of p.p' (at most 5 r
 
 
 @njit(cache=True)
+def _pair_min(a0, w0, a1, w1, dt, iters, m0, m1):
+    """(min |p|^2, s at the min) of one pair over one step (m0, m1: scratch (3,))."""
+    for i in range(3):
+        m0[i] = w0[i] * dt
+        m1[i] = w1[i] * dt
+    best, g_prev, _ = _seg_eval(a0, m0, a1, m1, 0.0)
+    sb = 0.0
+    q1, _, _ = _seg_eval(a0, m0, a1, m1, 1.0)
+    if q1 < best:
+        best = q1
+        sb = 1.0
+    s_prev = 0.0
+    for k in range(1, SEGMENT_GRID + 1):
+        s_k = k / SEGMENT_GRID
+        _, g_k, _ = _seg_eval(a0, m0, a1, m1, s_k)
+        if g_prev < 0.0 <= g_k:  # a local minimum of |p| lies in [s_prev, s_k]
+            lo = s_prev
+            hi = s_k
+            x = 0.5 * (lo + hi)
+            for _ in range(iters):  # Newton on p.p' = 0, safeguarded by bisection
+                _, gx, gpx = _seg_eval(a0, m0, a1, m1, x)
+                if gx > 0.0:
+                    hi = x
+                else:
+                    lo = x
+                xn = x - gx / gpx if gpx > 0.0 else 0.5 * (lo + hi)
+                if not (lo <= xn <= hi):
+                    xn = 0.5 * (lo + hi)
+                if xn == x:
+                    break
+                x = xn
+            qx, _, _ = _seg_eval(a0, m0, a1, m1, x)
+            if qx < best:
+                best = qx
+                sb = x
+        s_prev = s_k
+        g_prev = g_k
+    return best, sb
+
+
+@njit(cache=True)
 def _segment_min_kernel(p0, w0, p1, w1, dt, iters, d_out, s_out):
     m0 = np.empty(3)
     m1 = np.empty(3)
     for n in range(p0.shape[0]):
-        for i in range(3):
-            m0[i] = w0[n, i] * dt
-            m1[i] = w1[n, i] * dt
-        a0 = p0[n]
-        a1 = p1[n]
-        best, g_prev, _ = _seg_eval(a0, m0, a1, m1, 0.0)
-        sb = 0.0
-        q1, _, _ = _seg_eval(a0, m0, a1, m1, 1.0)
-        if q1 < best:
-            best = q1
-            sb = 1.0
-        s_prev = 0.0
-        for k in range(1, SEGMENT_GRID + 1):
-            s_k = k / SEGMENT_GRID
-            _, g_k, _ = _seg_eval(a0, m0, a1, m1, s_k)
-            if g_prev < 0.0 <= g_k:  # a local minimum of |p| lies in [s_prev, s_k]
-                lo = s_prev
-                hi = s_k
-                x = 0.5 * (lo + hi)
-                for _ in range(iters):  # Newton on p.p' = 0, safeguarded by bisection
-                    _, gx, gpx = _seg_eval(a0, m0, a1, m1, x)
-                    if gx > 0.0:
-                        hi = x
-                    else:
-                        lo = x
-                    xn = x - gx / gpx if gpx > 0.0 else 0.5 * (lo + hi)
-                    if not (lo <= xn <= hi):
-                        xn = 0.5 * (lo + hi)
-                    if xn == x:
-                        break
-                    x = xn
-                qx, _, _ = _seg_eval(a0, m0, a1, m1, x)
-                if qx < best:
-                    best = qx
-                    sb = x
-            s_prev = s_k
-            g_prev = g_k
+        best, sb = _pair_min(p0[n], w0[n], p1[n], w1[n], dt, iters, m0, m1)
         d_out[n] = np.sqrt(best)
         s_out[n] = sb
+
+
+def _norm_1(x):
+    return np.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
+
+
+_norm_jit = njit(cache=True)(_norm_1)
+
+# Hermite basis bounds on [0, 1]: |h10|, |h11| <= 4/27 and 0 <= h01 <= 1, so with
+# p(s) = p0 + h01 (p1 - p0) + h10 m0 + h11 m1 (and the same from p1's side),
+# |p(s)| >= max(|p0|, |p1|) - |p1 - p0| - 4/27 (|m0| + |m1|).
+_H_MAX = 4.0 / 27.0
+
+
+@njit(cache=True)
+def _episode_min_kernel(p0, w0, p1, w1, mask, dt, iters, out):
+    """out[b] = min(out[b], min over unmasked n of the pair minimum): the same value as the
+    per-pair kernel's minimum, computing only the pairs that can attain it."""
+    m0 = np.empty(3)
+    m1 = np.empty(3)
+    dp = np.empty(3)
+    B, N = mask.shape
+    for b in range(B):
+        # an upper bound on the minimum: the nearest endpoint (and what earlier substeps had)
+        upper = out[b]
+        for n in range(N):
+            if mask[b, n]:
+                upper = min(upper, _norm_jit(p0[b, n]), _norm_jit(p1[b, n]))
+        best = out[b]
+        for n in range(N):
+            if not mask[b, n]:
+                continue
+            for i in range(3):
+                dp[i] = p1[b, n, i] - p0[b, n, i]
+            lower = (max(_norm_jit(p0[b, n]), _norm_jit(p1[b, n])) - _norm_jit(dp)
+                     - _H_MAX * dt * (_norm_jit(w0[b, n]) + _norm_jit(w1[b, n])))
+            if lower > upper * (1.0 + 1e-9) + 1e-6:  # cannot be the minimum (with margin)
+                continue
+            q, _ = _pair_min(p0[b, n], w0[b, n], p1[b, n], w1[b, n], dt, iters, m0, m1)
+            d = np.sqrt(q)
+            if d < best:
+                best = d
+        out[b] = best
+
+
+def episode_min_distance(p0, w0, p1, w1, mask, dt_s: float, out, newton_iters: int = 8):
+    """Per episode, the closest approach over one step to any unmasked object, folded into
+    `out` (B,) in place: out = min(out, min_n segment_min_distance(...)[b, n]), exactly
+    (pairs whose distance bound shows they cannot attain it are skipped)."""
+    _episode_min_kernel(np.ascontiguousarray(p0, dtype=float),
+                        np.ascontiguousarray(w0, dtype=float),
+                        np.ascontiguousarray(p1, dtype=float),
+                        np.ascontiguousarray(w1, dtype=float),
+                        np.ascontiguousarray(mask, dtype=np.bool_), float(dt_s),
+                        int(newton_iters), out)
+    return out
 
 
 def segment_min_distance(p0, w0, p1, w1, dt_s: float, newton_iters: int = 8):
@@ -427,9 +512,17 @@ def segment_min_distance(p0, w0, p1, w1, dt_s: float, newton_iters: int = 8):
     steps) and the smallest of those minima and both ends is returned. Returns
     (d_min, s_min), s_min in [0, 1] the fraction of the step at which it occurs.
     """
-    arrs = [np.ascontiguousarray(np.asarray(x, float)) for x in (p0, w0, p1, w1)]
-    shape = np.broadcast_shapes(*(a.shape for a in arrs))
-    flat = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, 3) for a in arrs]
+    arrs = (p0, w0, p1, w1)
+    shape = p0.shape if isinstance(p0, np.ndarray) else None
+    if shape is not None and all(
+        isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64
+        and a.flags.c_contiguous for a in arrs
+    ):  # the step loop's case: reshape views, no copies
+        flat = [a.reshape(-1, 3) for a in arrs]
+    else:
+        arrs = [np.ascontiguousarray(np.asarray(x, float)) for x in arrs]
+        shape = np.broadcast_shapes(*(a.shape for a in arrs))
+        flat = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, 3) for a in arrs]
     d = np.empty(len(flat[0]))
     s = np.empty(len(flat[0]))
     _segment_min_kernel(flat[0], flat[1], flat[2], flat[3], float(dt_s), int(newton_iters), d, s)

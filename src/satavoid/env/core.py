@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from satavoid.astro import dynamics as D
 from satavoid.astro.ephemeris import ephemeris_table
@@ -45,19 +46,45 @@ class StepResult:
     nearest: np.ndarray  # (B,) debris index (-1 if none)
 
 
+@njit(cache=True)
+def _threat_geometry_kernel(rel_r, rel_v, mask, d, t_star, miss, closing):
+    B, N = mask.shape
+    inf = np.inf
+    for b in range(B):
+        for n in range(N):
+            x, y, z = rel_r[b, n, 0], rel_r[b, n, 1], rel_r[b, n, 2]
+            u, v, w = rel_v[b, n, 0], rel_v[b, n, 1], rel_v[b, n, 2]
+            dist = np.sqrt(x * x + y * y + z * z)
+            # dot products summed (0 + 2) + 1, as numpy's einsum does: the same bits
+            vv = (u * u + w * w) + v * v
+            rv = (x * u + z * w) + y * v
+            ts = -rv / max(vv, 1e-300)
+            if ts <= 0.0:  # np.maximum(ts, 0.0): -0.0 becomes +0.0 too
+                ts = 0.0
+            mx, my, mz = x + u * ts, y + v * ts, z + w * ts
+            t_star[b, n] = ts
+            closing[b, n] = -rv / max(dist, 1e-300)
+            if mask[b, n]:
+                d[b, n] = dist
+                miss[b, n] = np.sqrt(mx * mx + my * my + mz * mz)
+            else:
+                d[b, n] = inf
+                miss[b, n] = inf
+
+
 def threat_geometry(rel_r: np.ndarray, rel_v: np.ndarray, mask: np.ndarray):
     """Linear encounter geometry per debris: distance, time to CA, projected miss, closing.
 
     rel_r, rel_v: debris minus agent (B, N, 3). Masked slots get inf distance / miss.
+    d = |r|, t* = max(-r.v / |v|^2, 0), miss = |r + v t*|, closing = -r.v / |d|, one
+    numba pass (the same arithmetic, in the same order, as the numpy expressions it
+    replaced, so the same bits: tested).
     """
-    d = np.linalg.norm(rel_r, axis=-1)
-    vv = np.einsum("bni,bni->bn", rel_v, rel_v)
-    rv = np.einsum("bni,bni->bn", rel_r, rel_v)
-    t_star = np.maximum(-rv / np.maximum(vv, 1e-300), 0.0)
-    miss = np.linalg.norm(rel_r + rel_v * t_star[..., None], axis=-1)
-    closing = -rv / np.maximum(d, 1e-300)
-    d = np.where(mask, d, np.inf)
-    miss = np.where(mask, miss, np.inf)
+    B, N = mask.shape
+    d, t_star, miss, closing = (np.empty((B, N)) for _ in range(4))
+    _threat_geometry_kernel(np.ascontiguousarray(rel_r, dtype=float),
+                            np.ascontiguousarray(rel_v, dtype=float),
+                            np.ascontiguousarray(mask, dtype=np.bool_), d, t_star, miss, closing)
     return d, t_star, miss, closing
 
 
@@ -208,8 +235,7 @@ class BatchedCore:
     def _nearest_closing(self, closing, d=None):
         if d is None:
             d, _, _, _ = self.geometry()
-        idx = np.argmin(d, axis=1)
-        return np.take_along_axis(closing, idx[:, None], axis=1)[:, 0]
+        return closing[np.arange(self.B), np.argmin(d, axis=1)]
 
     def offset_rtn(self) -> np.ndarray:
         """Agent minus nominal, in the nominal's RTN frame (B, 3)."""
@@ -217,7 +243,7 @@ class BatchedCore:
         return np.einsum("bij,bj->bi", basis, self.agent_r - self.nominal_r)
 
     def offset_m(self) -> np.ndarray:
-        return np.linalg.norm(self.agent_r - self.nominal_r, axis=-1)
+        return D.norm3(self.agent_r - self.nominal_r)
 
     # ------------------------------------------------------------------ stepping
     def step(self, action) -> StepResult:
@@ -236,36 +262,33 @@ class BatchedCore:
         acc_flat = acc_full.reshape(-1, 3)
         r_flat = self.r.reshape(-1, 3)
         v_flat = self.v.reshape(-1, 3)
-        dmin = np.full((self.B, self.N), np.inf)
+        d_t = np.full(self.B, np.inf)  # closest approach to any debris during the step
         t_sub = self.t.copy()
+        p1, w1 = self.relative()
         for _ in range(self.substeps):
-            p0 = self.debris_r - self.agent_r[:, None]
-            w0 = self.debris_v - self.agent_v[:, None]
+            p0, w0 = p1, w1
             D.advance(r_flat, v_flat, self.owner, t_sub, acc_flat, self.dt_s, self.tables,
                       self.grid_s, self.fm, self.method)
             p1, w1 = self.relative()
-            d, _ = D.segment_min_distance(p0, w0, p1, w1, self.dt_s)
-            np.minimum(dmin, d, out=dmin)
+            D.episode_min_distance(p0, w0, p1, w1, self.mask, self.dt_s, d_t)
             t_sub = np.where(active, t_sub + self.dt_s, t_sub)
-        self._geom = None
+        self._geom = (p1, w1, *threat_geometry(p1, w1, self.mask))  # the new state's
         self.t = t_sub
         self.steps = self.steps + active
         self.mass = self.mass - used
         self.fuel = np.maximum(self.fuel - used, 0.0)
         self.dv_cum = self.dv_cum + dv
 
-        dmin = np.where(self.mask, dmin, np.inf)
-        d_t = dmin.min(axis=1) if self.N else np.full(self.B, np.inf)
         collided = active & (d_t < self.r_eff)
         d_now, t_star, miss, closing = self.geometry()
         nearest = np.argmin(d_now, axis=1)
-        has = np.isfinite(np.take_along_axis(d_now, nearest[:, None], axis=1)[:, 0])
+        rows = np.arange(self.B)
+        has = np.isfinite(d_now[rows, nearest])
         if self.params.reward.projected_miss_of == "threat":
             d_pm = top_threat_miss(d_now, t_star, miss, self.params.env.threat_horizon_s)
         else:
-            d_pm = np.where(has, np.take_along_axis(miss, nearest[:, None], axis=1)[:, 0],
-                            np.inf)
-        v_close = np.where(has, np.take_along_axis(closing, nearest[:, None], axis=1)[:, 0], 0.0)
+            d_pm = np.where(has, miss[rows, nearest], np.inf)
+        v_close = np.where(has, closing[rows, nearest], 0.0)
         da2 = np.sum((a - self.prev_action) ** 2, axis=1)
         reward, comps = compute_reward(
             self.params.reward, self.coef, collided=collided, d_t=d_t, d_coll=self.r_eff, dv=dv,

@@ -15,20 +15,27 @@ from satavoid.scenario.blueprint import Blueprint, BlueprintError
 from satavoid.scenario.generator import ScenarioGenerator, Stage
 
 
-def step_info(res: StepResult, core: BatchedCore, i: int) -> dict:
-    """The per-step info dict of episode i: every reward component plus the geometry."""
-    info = {k: float(v[i]) for k, v in res.components.items()}
-    info.update(
-        d_t=float(res.d_min_m[i]),
-        projected_miss_m=float(res.projected_miss_m[i]),
-        closing_speed_mps=float(res.closing_speed_mps[i]),
-        dv_mps=float(res.dv_mps[i]),
-        delta_v_cum_mps=float(core.dv_cum[i]),
-        fuel_kg=float(core.fuel[i]),
-        outcome=OUTCOMES[int(res.outcome[i])],
-        collided=bool(res.outcome[i] == COLLISION),
+def step_infos(res: StepResult, core: BatchedCore) -> list[dict]:
+    """The per-step info dict of every episode: each reward component plus the geometry."""
+    cols = {k: v.tolist() for k, v in res.components.items()}
+    cols.update(
+        d_t=res.d_min_m.tolist(),
+        projected_miss_m=res.projected_miss_m.tolist(),
+        closing_speed_mps=res.closing_speed_mps.tolist(),
+        dv_mps=res.dv_mps.tolist(),
+        delta_v_cum_mps=core.dv_cum.tolist(),
+        fuel_kg=core.fuel.tolist(),
     )
-    return info
+    outcome = [OUTCOMES[o] for o in res.outcome.tolist()]
+    collided = (res.outcome == COLLISION).tolist()
+    names = list(cols)
+    rows = zip(*(cols[k] for k in names), outcome, collided)
+    return [dict(zip(names, row[:-2]), outcome=row[-2], collided=row[-1]) for row in rows]
+
+
+def step_info(res: StepResult, core: BatchedCore, i: int) -> dict:
+    """The per-step info dict of episode i (see step_infos)."""
+    return step_infos(res, core)[i]
 
 
 class SatAvoidEnv(gym.Env):

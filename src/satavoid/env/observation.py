@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from satavoid.astro import constants as C
 from satavoid.astro.dynamics import rtn_basis
@@ -55,7 +56,56 @@ def threat_order(d, t_star, miss, horizon_s: float) -> np.ndarray:
     return np.argsort(key, axis=1, kind="stable")
 
 
+@njit(cache=True)
+def _slot_kernel(order, rel_r, rel_v, t_star, mask, basis, pos_scale, vel_scale, horizon,
+                 slots, speed):
+    """Slot features 0-11, 14 and 15 of the `relative` observation (12 and 13, the logs, are
+    filled by numpy) and the speed they derive from, for the slots in `order`; masked slots
+    are zero. Per slot: rr = B r / pos_scale, rv = B v / vel_scale (B the agent's RTN rows),
+    uv = rv / |rv|, um = m / |m| with m = B (r + v t*), tca = min(t*, horizon) / TCA_SCALE_S,
+    and the mask bit; speed = |rv| vel_scale."""
+    nb, k = order.shape
+    for b in range(nb):
+        for j in range(k):
+            n = order[b, j]
+            if not mask[b, n]:
+                for f in range(slots.shape[2]):
+                    slots[b, j, f] = 0.0
+                speed[b, j] = 0.0
+                continue
+            ts = t_star[b, n]
+            x, y, z = rel_r[b, n, 0], rel_r[b, n, 1], rel_r[b, n, 2]
+            u, v, w = rel_v[b, n, 0], rel_v[b, n, 1], rel_v[b, n, 2]
+            mx, my, mz = x + u * ts, y + v * ts, z + w * ts
+            s2 = 0.0
+            q2 = 0.0
+            for i in range(3):
+                e0, e1, e2 = basis[b, i, 0], basis[b, i, 1], basis[b, i, 2]
+                # summed (0 + 2) + 1, as numpy's einsum does: the same bits (tested)
+                slots[b, j, i] = ((e0 * x + e2 * z) + e1 * y) / pos_scale
+                rvi = ((e0 * u + e2 * w) + e1 * v) / vel_scale
+                slots[b, j, 3 + i] = rvi
+                mvi = (e0 * mx + e2 * mz) + e1 * my
+                slots[b, j, 9 + i] = mvi
+                s2 = s2 + rvi * rvi
+                q2 = q2 + mvi * mvi
+            sn = max(np.sqrt(s2), 1e-300)
+            qn = max(np.sqrt(q2), 1e-300)
+            for i in range(3):
+                slots[b, j, 6 + i] = slots[b, j, 3 + i] / sn
+                slots[b, j, 9 + i] = slots[b, j, 9 + i] / qn
+            speed[b, j] = np.sqrt(s2) * vel_scale
+            slots[b, j, 14] = min(ts, horizon) / TCA_SCALE_S
+            slots[b, j, 15] = 1.0
+
+
 def observe(core) -> np.ndarray:
+    """The policy's observation (B, obs_dim) float32, clipped to +-CLIP."""
+    return np.clip(observe_f64(core), -CLIP, CLIP).astype(np.float32)
+
+
+def observe_f64(core) -> np.ndarray:
+    """The observation's features in float64, before the clip and the float32 cast."""
     p = core.params
     B = core.B
     n_obs = p.env.obs_debris
@@ -67,39 +117,29 @@ def observe(core) -> np.ndarray:
         out[:, 6] = fuel_frac
         deb = np.where(core.mask[..., None], core.debris_r / C.R_GEO_M, 0.0)
         out[:, 7:7 + 3 * core.N] = deb.reshape(B, -1)
-        return np.clip(out, -CLIP, CLIP).astype(np.float32)
+        return out
 
     rel_r, rel_v, d, t_star, miss, _ = core.geometry_full()
     horizon = p.env.threat_horizon_s
     # the shown slots only, most threatening first: features are built for these k
     k = min(relative_slots(p), core.N)
-    order = threat_order(d, t_star, miss, horizon)[:, :k]
-
-    def pick(x):
-        return np.take_along_axis(x, order if x.ndim == 2 else order[..., None], axis=1)
-
-    rel_r, rel_v, t_star, miss, mask = map(pick, (rel_r, rel_v, t_star, miss, core.mask))
+    order = np.ascontiguousarray(threat_order(d, t_star, miss, horizon)[:, :k])
+    rows = np.arange(B)[:, None]
+    miss_k, mask_k = miss[rows, order], core.mask[rows, order]
     basis = rtn_basis(core.agent_r, core.agent_v)  # (B, 3, 3)
-    rr = np.einsum("bij,bnj->bni", basis, rel_r) / p.env.position_scale_m
-    rv = np.einsum("bij,bnj->bni", basis, rel_v) / p.env.velocity_scale_mps
+    slots = np.empty((B, k, SLOT_FEATURES))
+    speed = np.empty((B, k))
+    _slot_kernel(order, rel_r, rel_v, t_star, core.mask, basis, p.env.position_scale_m,
+                 p.env.velocity_scale_mps, horizon, slots, speed)
     r_eff = core.r_eff[:, None]
-    lmiss = np.log10(1.0 + np.where(np.isfinite(miss), miss, 1e12) / r_eff) / 3.0
-    tca = np.minimum(t_star, horizon) / TCA_SCALE_S
-    speed = np.linalg.norm(rv, axis=-1) * p.env.velocity_scale_mps
+    lmiss = np.log10(1.0 + np.where(np.isfinite(miss_k), miss_k, 1e12) / r_eff) / 3.0
     lspeed = np.log10(1.0 + speed / SPEED_REF_MPS) / 3.0
-    uv = rv / np.maximum(np.linalg.norm(rv, axis=-1, keepdims=True), 1e-300)
-    mv = np.einsum("bij,bnj->bni", basis, rel_r + rel_v * t_star[..., None])
-    um = mv / np.maximum(np.linalg.norm(mv, axis=-1, keepdims=True), 1e-300)
-    slots = np.concatenate(
-        [rr, rv, uv, um, lspeed[..., None], lmiss[..., None], tca[..., None],
-         mask[..., None].astype(float)],
-        axis=-1,
-    )
-    slots = np.where(mask[..., None], slots, 0.0)
+    slots[..., 12] = np.where(mask_k, lspeed, 0.0)
+    slots[..., 13] = np.where(mask_k, lmiss, 0.0)
     out = np.zeros((B, obs_dim(p)))
     out[:, 0] = fuel_frac
     nb = rtn_basis(core.nominal_r, core.nominal_v)
     out[:, 1:4] = np.einsum("bij,bj->bi", nb, core.agent_r - core.nominal_r) / OFFSET_SCALE_M
     out[:, 4:7] = np.einsum("bij,bj->bi", nb, core.agent_v - core.nominal_v) / OFFSET_V_SCALE_MPS
     out[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES * k] = slots.reshape(B, -1)
-    return np.clip(out, -CLIP, CLIP).astype(np.float32)
+    return out

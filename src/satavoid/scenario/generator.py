@@ -44,7 +44,8 @@ def gmst_deg(epoch: datetime) -> float:
 
 def _unit(rng: np.random.Generator, n: int) -> np.ndarray:
     x = rng.normal(size=(n, 3))
-    return x / np.linalg.norm(x, axis=1, keepdims=True)
+    # np.linalg.norm(x, axis=1, keepdims=True)'s arithmetic without its overhead (same bits)
+    return x / np.sqrt(np.add.reduce(x * x, axis=1, keepdims=True))
 
 
 def _loguniform(rng: np.random.Generator, lo: float, hi: float, n: int) -> np.ndarray:
@@ -210,7 +211,8 @@ class ScenarioGenerator:
             for _try in range(20):
                 vel = _unit(rng, 1)[0] * s
                 t_star = min(max(-(pos @ vel) / (s * s), 0.0), horizon)
-                if np.linalg.norm(pos + vel * t_star) > clear:
+                q = pos + vel * t_star
+                if math.sqrt(q.dot(q)) > clear:  # = np.linalg.norm(q), without its overhead
                     break
             rs.append(r0 + pos)
             vs.append(v0 + vel)
