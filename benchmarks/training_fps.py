@@ -2,9 +2,13 @@
 
 Both runs use the same PPO (params.training.ppo: hyperparameters, n_envs, seed, torch
 threads) for the same number of steps, one after the other in one process. The dummy env
-has the same observation / action spaces, returns a preallocated zero observation and zero
-reward, and ends every episode after the training episode length (training.ppo.max_episode_steps,
-else env.max_steps), as ours does: what remains is SB3 + torch.
+has the same observation / action spaces and ends every episode after the training episode
+length (training.ppo.max_episode_steps, else env.max_steps), as ours does; its observations
+and rewards are one rollout of our env's (n_steps vec-steps under random throttles,
+recorded before the timing) served from memory in a cycle: what remains is SB3 + torch on
+the same kind of data. An all-zero dummy, run once for reference, makes PPO's train() ~15%
+slower for the same epochs and shapes (data-dependent torch cost), which would flatter our
+env by ~5 points of overhead.
 
 Reported per run: fps (timesteps / wall time of learn()), the env's own time (step + reset,
 timed by a wrapper), the train() time and the rest (policy inference, rollout buffer,
@@ -206,11 +210,21 @@ def main() -> None:
 
     ours_env = make_ours(workers)  # as train_ppo runs it (training.prefetch_scenarios)
     inline_env = make_ours(False) if workers else ours_env  # every draw on the learner's core
-    dummy_env = DummyVecEnv(cfg.n_envs, ours_env.observation_space, ours_env.action_space,
-                            train_params.env.max_steps)
+    # the dummy replays one rollout of our env's data (random throttles), zero-cost
+    rec_env = make_ours(False)
+    rng = np.random.default_rng(0)
+    obs_rec, rew_rec = [rec_env.reset()], [np.zeros(cfg.n_envs, np.float32)]
+    for _ in range(cfg.n_steps - 1):
+        o, r, _, _ = rec_env.step(rng.uniform(-1, 1, (cfg.n_envs, 3)).astype(np.float32))
+        obs_rec.append(o)
+        rew_rec.append(r)
+    rec_env.close()
+    shape = (ours_env.observation_space, ours_env.action_space, train_params.env.max_steps)
+    dummy_env = DummyVecEnv(cfg.n_envs, *shape, replay=(np.stack(obs_rec), np.stack(rew_rec)))
+    zeros_env = DummyVecEnv(cfg.n_envs, *shape)  # the all-zero dummy, for reference
 
     def run(env, p) -> dict:
-        if env is not dummy_env:
+        if isinstance(env, SatAvoidVecEnv):
             env.seed(common.env_seed(params))
         return measure(p, env, steps)
 
@@ -234,6 +248,12 @@ def main() -> None:
     head = reps[int(order[len(order) // 2])]  # the median repeat
     overhead = head["env_overhead"]
     inline_med = float(np.median([r["env_overhead_inline_draws"] for r in reps]))
+
+    zeros = run(zeros_env, matched)
+    zeros_overhead = 1.0 - head["ours"]["fps"] / zeros["fps"]
+    print(f"[matched_epochs, all-zero dummy] {zeros['fps']:7.1f} fps (train "
+          f"{zeros['train_s']:.1f} s vs the replay dummy's {head['dummy']['train_s']:.1f} s) "
+          f"| overhead {zeros_overhead:.1%}", flush=True)
 
     # for reference: the params' target_kl (early stopping makes the dummy's updates shorter)
     paper = with_target_kl(params, cfg.target_kl)
@@ -260,6 +280,8 @@ def main() -> None:
         "env_overhead_all": [r["env_overhead"] for r in reps],
         "env_overhead_inline_draws": inline_med,
         "env_overhead_inline_draws_all": [r["env_overhead_inline_draws"] for r in reps],
+        "env_overhead_vs_all_zero_dummy": zeros_overhead,
+        "all_zero_dummy": zeros,
         "env_share_of_wall": head["ours"]["env_share"],
         "env_overhead_target": 0.25,
         "meets_target": bool(overhead < 0.25),

@@ -72,6 +72,17 @@ def _threat_geometry_kernel(rel_r, rel_v, mask, d, t_star, miss, closing):
                 miss[b, n] = inf
 
 
+@njit(cache=True)
+def _relative_kernel(r, v, rel_r, rel_v):
+    """rel[b, n] = body FIRST_DEBRIS + n minus the agent (body AGENT), positions and
+    velocities (the numpy subtraction it replaced, one pass)."""
+    for b in range(rel_r.shape[0]):
+        for n in range(rel_r.shape[1]):
+            for i in range(3):
+                rel_r[b, n, i] = r[b, FIRST_DEBRIS + n, i] - r[b, AGENT, i]
+                rel_v[b, n, i] = v[b, FIRST_DEBRIS + n, i] - v[b, AGENT, i]
+
+
 def threat_geometry(rel_r: np.ndarray, rel_v: np.ndarray, mask: np.ndarray):
     """Linear encounter geometry per debris: distance, time to CA, projected miss, closing.
 
@@ -218,7 +229,10 @@ class BatchedCore:
 
     def relative(self) -> tuple[np.ndarray, np.ndarray]:
         """Debris minus agent position and velocity, (B, N, 3)."""
-        return self.debris_r - self.agent_r[:, None], self.debris_v - self.agent_v[:, None]
+        rel_r = np.empty((self.B, self.N, 3))
+        rel_v = np.empty((self.B, self.N, 3))
+        _relative_kernel(self.r, self.v, rel_r, rel_v)
+        return rel_r, rel_v
 
     def geometry(self):
         """(d, t_star, miss, closing) per debris for the current state (see threat_geometry)."""
@@ -293,10 +307,8 @@ class BatchedCore:
         reward, comps = compute_reward(
             self.params.reward, self.coef, collided=collided, d_t=d_t, d_coll=self.r_eff, dv=dv,
             dv_cum=self.dv_cum, d_pm=d_pm, v_close=v_close, v_close_prev=self.prev_closing,
-            da2=da2, step=self.steps,
+            da2=da2, step=self.steps, active=active,
         )
-        reward = np.where(active, reward, 0.0)
-        comps = {k: np.where(active, c, 0.0) for k, c in comps.items()}
 
         outcome = self.outcome.copy()
         depleted = active & ~collided & (self.fuel <= FUEL_EPS_KG)

@@ -34,6 +34,7 @@ Resolutions (not in the paper):
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from satavoid.config import RewardCoefficients, RewardConfig
 
@@ -47,6 +48,72 @@ COMPONENTS = (
     "projected_miss",
     "collision",
 )
+
+
+# numpy semantics where they differ from Python's min/max: on ties (signed zeros) numpy's
+# maximum / minimum return the second operand
+@njit(cache=True, inline="always")
+def _np_max(a, b):
+    return a if a > b else b
+
+
+@njit(cache=True, inline="always")
+def _np_min(a, b):
+    return a if a < b else b
+
+
+@njit(cache=True)
+def _reward_kernel(collided, active, d_t, d_coll, dv, cumulative, d_pm, v_close, v_close_prev,
+                   da2, step, k, out):
+    """Per episode b, the components (rows: COMPONENTS order) and their total (last row),
+    zero for episodes not running (active false). k: the scalar coefficients, in the order
+    of `_coefficients`. Written as the numpy expressions it replaced were (the same
+    operations in the same order, so the same bits: tested)."""
+    (buffer, cap_d, coast_thr, c_d, coast_bonus, prox, c_proj, cap_proj, w_close, c1, c2,
+     near_scale, large_thr, c_large, smooth_thr, c_smooth, every, c_mile, surv, p_coll) = k
+    for b in range(d_t.shape[0]):
+        for r in range(out.shape[0]):
+            out[r, b] = 0.0
+        if not active[b]:
+            continue
+        if collided[b]:
+            out[7, b] = -p_coll
+            out[8, b] = 0.0 + -p_coll  # the zero components summed before it
+            continue
+        d_safe = d_coll[b] + buffer
+        far = d_t[b] > d_safe
+        dtf = d_t[b] if np.isfinite(d_t[b]) else 1e30
+        if far:
+            distance = c_d * _np_min(dtf - d_safe, cap_d) + (coast_bonus if dv[b] < coast_thr
+                                                             else 0.0)
+        else:
+            distance = -prox * _np_min(d_safe - dtf, cap_d)
+        dpf = d_pm[b] if np.isfinite(d_pm[b]) else 1e30
+        projected = c_proj * _np_min(_np_max(dpf - d_coll[b], 0.0), cap_proj)
+        vp = v_close_prev[b]
+        closing = (w_close * _np_max(0.0, (vp - v_close[b]) / _np_max(vp, 1e-6)) if vp > 0
+                   else 0.0)
+        x = dv[b]
+        dv_cost = (c1 * x + c2 * (x * x)) * (1.0 if far else near_scale)
+        over = x - large_thr
+        dv_cost = dv_cost + (c_large * (over * over) if over > 0 else 0.0)
+        dv_cost = dv_cost + (c_smooth * da2[b] if x < smooth_thr else 0.0)
+        milestone = c_mile if step[b] % every == 0 else 0.0
+        comps = (surv, distance, closing, milestone, -dv_cost, cumulative[b], projected, 0.0)
+        total = 0.0
+        for r in range(8):
+            out[r, b] = comps[r]
+            total = total + comps[r]
+        out[8, b] = total
+
+
+def _coefficients(rc: RewardConfig, coef: RewardCoefficients) -> tuple:
+    return (rc.safety_buffer_m, rc.distance_cap_m, rc.coast_threshold_mps, coef.distance,
+            coef.coast_bonus, rc.proximity_penalty, coef.projected_miss, rc.projected_cap_m,
+            rc.closing_weight, coef.dv_linear, coef.dv_quadratic, rc.near_dv_scale,
+            rc.large_burn_threshold_mps, coef.large_burn, rc.smooth_threshold_mps,
+            coef.smoothness, int(rc.milestone_every), coef.milestone, coef.survival,
+            coef.collision_penalty)
 
 
 def compute_reward(
@@ -63,50 +130,25 @@ def compute_reward(
     v_close_prev: np.ndarray,
     da2: np.ndarray,
     step: np.ndarray,
+    active: np.ndarray | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Returns (total (B,), {component: (B,)}); the components add up to the total."""
-    ok = ~collided
-    d_safe = d_coll + rc.safety_buffer_m
-    far = d_t > d_safe
-    d_t_f = np.where(np.isfinite(d_t), d_t, 1e30)
-    distance = np.where(
-        far,
-        coef.distance * np.minimum(d_t_f - d_safe, rc.distance_cap_m)
-        + np.where(dv < rc.coast_threshold_mps, coef.coast_bonus, 0.0),
-        -rc.proximity_penalty * np.minimum(d_safe - d_t_f, rc.distance_cap_m),
-    )
-    d_pm_f = np.where(np.isfinite(d_pm), d_pm, 1e30)
-    projected = coef.projected_miss * np.minimum(np.maximum(d_pm_f - d_coll, 0.0),
-                                                 rc.projected_cap_m)
-    approaching = v_close_prev > 0
-    closing = np.where(
-        approaching,
-        rc.closing_weight
-        * np.maximum(0.0, (v_close_prev - v_close) / np.maximum(v_close_prev, 1e-6)),
-        0.0,
-    )
-    dv_cost = (coef.dv_linear * dv + coef.dv_quadratic * dv**2) * np.where(
-        far, 1.0, rc.near_dv_scale
-    )
-    over = dv - rc.large_burn_threshold_mps
-    dv_cost = dv_cost + np.where(over > 0, coef.large_burn * over**2, 0.0)
-    dv_cost = dv_cost + np.where(dv < rc.smooth_threshold_mps, coef.smoothness * da2, 0.0)
+    """Returns (total (B,), {component: (B,)}); the components add up to the total. Episodes
+    with `active` false get zeros (default: all active)."""
+    n = len(d_t)
+
+    # the cumulative penalty's power stays in numpy (its SIMD pow differs from libm's in the
+    # last bit, and the bits of every reward are part of what reproduces)
     def phi(x):
         return np.maximum(x - rc.soft_dv_budget_mps, 0.0) ** rc.cumulative_exponent
 
     cumulative = -coef.cumulative * (phi(dv_cum) - phi(dv_cum - dv))
-    milestone = np.where(step % rc.milestone_every == 0, coef.milestone, 0.0)
-    comps = {
-        "survival": np.where(ok, coef.survival, 0.0),
-        "distance": np.where(ok, distance, 0.0),
-        "closing": np.where(ok, closing, 0.0),
-        "milestone": np.where(ok, milestone, 0.0),
-        "delta_v_penalty": np.where(ok, -dv_cost, 0.0),
-        "cumulative_penalty": np.where(ok, cumulative, 0.0),
-        "projected_miss": np.where(ok, projected, 0.0),
-        "collision": np.where(collided, -coef.collision_penalty, 0.0),
-    }
-    total = np.zeros_like(d_t, dtype=float)
-    for name in COMPONENTS:
-        total = total + comps[name]
-    return total, comps
+    out = np.empty((len(COMPONENTS) + 1, n))
+    f = np.float64
+    _reward_kernel(np.asarray(collided, np.bool_),
+                   np.ones(n, np.bool_) if active is None else np.asarray(active, np.bool_),
+                   np.asarray(d_t, f), np.full(n, d_coll, f) if np.ndim(d_coll) == 0
+                   else np.asarray(d_coll, f),
+                   np.asarray(dv, f), np.asarray(cumulative, f),
+                   np.asarray(d_pm, f), np.asarray(v_close, f), np.asarray(v_close_prev, f),
+                   np.asarray(da2, f), np.asarray(step, np.int64), _coefficients(rc, coef), out)
+    return out[-1], {name: out[i] for i, name in enumerate(COMPONENTS)}
