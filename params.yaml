@@ -173,7 +173,6 @@ training:
   reward_scale: 0.01
   validation_episodes: 50
   torch_threads: 1
-  prefetch_scenarios: true
   use_checkpoint: final
   tensorboard: false
   env_seed: null

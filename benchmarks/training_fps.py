@@ -16,19 +16,18 @@ callbacks). env_overhead = 1 - fps_ours / fps_dummy (target < 25 %); env_share =
 wall time of our run. Our env runs the first curriculum stage (training starts there).
 
 PPO's target_kl early stopping ends an update after a data-dependent number of epochs (on
-the dummy's all-zero data it stopped after 12 of 30 epochs, on ours it ran all 30), which
-would make the dummy look cheaper for a reason that has nothing to do with the env. The
+all-zero data it stopped after 12 of 30 epochs; on the replayed data 30, on ours 26), which
+makes one side look cheaper for a reason that has nothing to do with the env. The
 headline comparison (`matched_epochs`) therefore runs both with target_kl off, i.e. exactly
 n_epochs per update and identical gradient work; `paper_target_kl` repeats the pair with
 the params' target_kl for reference. `epochs_run` records what each run did.
 
-'ours' is our env as train_ppo runs it, with training.prefetch_scenarios: a background process
-drawing the next scenarios (satavoid.env.prefetch: torch uses one thread, the second core
-would idle); 'ours_inline_draws' is the same env drawing every scenario on the learner's
-core, reported beside it. The matched-epochs pair is repeated (--repeats, default 3, back
-to back) and the median repeat is the headline.
+The matched-epochs pair is repeated (--repeats, default 5, back to back) and the median
+repeat is the headline. Beside it, the same overhead with train()
+charged at the dummy's time for both (matched epochs: identical gradient work, whose time
+varies +-10% from run to run here), which removes that noise from the comparison.
 
-    python benchmarks/training_fps.py [--steps 49152] [--repeats 3] [--params params.yaml]
+    python benchmarks/training_fps.py [--steps 49152] [--repeats 5] [--params params.yaml]
 -> benchmarks/results/training_fps.json
 """
 
@@ -186,10 +185,8 @@ def main() -> None:
     ap.add_argument("--params", default=None)
     ap.add_argument("--steps", type=int, default=None,
                     help="timesteps per run (default: 3 rollouts = 3 * n_steps * n_envs)")
-    ap.add_argument("--repeats", type=int, default=3,
+    ap.add_argument("--repeats", type=int, default=5,
                     help="back-to-back ours / dummy pairs; the median overhead is the headline")
-    ap.add_argument("--prefetch", choices=("on", "off"), default=None,
-                    help="override training.prefetch_scenarios for 'ours'")
     ap.add_argument("--out", default=str(RESULTS))
     args = ap.parse_args()
     params = load_params(args.params)
@@ -197,21 +194,18 @@ def main() -> None:
     steps = args.steps or 3 * cfg.n_steps * cfg.n_envs
 
     train_params = common.training_env_params(params, "ppo")  # the training episode length
-    workers = (params.training.prefetch_scenarios if args.prefetch is None
-               else args.prefetch == "on")
     cur = common.Curriculum(params.training.curriculum)
 
-    def make_ours(prefetch: bool) -> SatAvoidVecEnv:
+    def make_ours() -> SatAvoidVecEnv:
         env = SatAvoidVecEnv(train_params, cfg.n_envs, reward_set="train", split="train",
-                             seed=common.env_seed(params), prefetch=prefetch)
+                             seed=common.env_seed(params))
         if cur.phases[0].stage is not None:
             env.set_stage(cur.phases[0].stage)
         return env
 
-    ours_env = make_ours(workers)  # as train_ppo runs it (training.prefetch_scenarios)
-    inline_env = make_ours(False) if workers else ours_env  # every draw on the learner's core
+    ours_env = make_ours()
     # the dummy replays one rollout of our env's data (random throttles), zero-cost
-    rec_env = make_ours(False)
+    rec_env = make_ours()
     rng = np.random.default_rng(0)
     obs_rec, rew_rec = [rec_env.reset()], [np.zeros(cfg.n_envs, np.float32)]
     for _ in range(cfg.n_steps - 1):
@@ -228,26 +222,31 @@ def main() -> None:
             env.seed(common.env_seed(params))
         return measure(p, env, steps)
 
+    def same_train(a: dict, d: dict) -> float:
+        """The overhead with train() charged at the dummy's time for both: with matched
+        epochs it is the same gradient work, so their difference (up to +-10% here from run
+        to run) is noise; what remains is the env's time and what it adds to the rest."""
+        extra = a["env_s"] + a["other_s"] - d["env_s"] - d["other_s"]
+        return extra / (d["wall_s"] + extra)
+
     # headline: matched epochs, ours / dummy back to back, repeated; the median overhead
     matched = with_target_kl(params, None)
     reps = []
     for k in range(args.repeats):
         ours = run(ours_env, matched)
-        inline = run(inline_env, matched) if workers else ours
         dummy = run(dummy_env, matched)
-        rep = {"ours": ours, "ours_inline_draws": inline, "dummy": dummy,
+        rep = {"ours": ours, "dummy": dummy,
                "env_overhead": 1.0 - ours["fps"] / dummy["fps"],
-               "env_overhead_inline_draws": 1.0 - inline["fps"] / dummy["fps"]}
+               "env_overhead_same_train": same_train(ours, dummy)}
         reps.append(rep)
         print(f"[matched_epochs {k + 1}/{args.repeats}] ours {ours['fps']:7.1f} fps (env "
-              f"{ours['env_share']:.1%} of wall, {ours['epochs_run']} epochs) | inline draws "
-              f"{inline['fps']:7.1f} | dummy {dummy['fps']:7.1f} fps | overhead "
-              f"{rep['env_overhead']:.1%} (inline draws {rep['env_overhead_inline_draws']:.1%})",
-              flush=True)
+              f"{ours['env_share']:.1%} of wall, {ours['epochs_run']} epochs) | dummy "
+              f"{dummy['fps']:7.1f} fps | overhead {rep['env_overhead']:.1%}; with train() at "
+              f"the dummy's time {rep['env_overhead_same_train']:.1%}", flush=True)
     order = np.argsort([r["env_overhead"] for r in reps])
     head = reps[int(order[len(order) // 2])]  # the median repeat
     overhead = head["env_overhead"]
-    inline_med = float(np.median([r["env_overhead_inline_draws"] for r in reps]))
+    same_med = float(np.median([r["env_overhead_same_train"] for r in reps]))
 
     zeros = run(zeros_env, matched)
     zeros_overhead = 1.0 - head["ours"]["fps"] / zeros["fps"]
@@ -263,23 +262,17 @@ def main() -> None:
     print(f"[paper_target_kl] ours {ours_kl['fps']:7.1f} fps ({ours_kl['epochs_run']} epochs) "
           f"| dummy {dummy_kl['fps']:7.1f} fps ({dummy_kl['epochs_run']} epochs) | overhead "
           f"{paper_pair['env_overhead']:.1%}", flush=True)
-    hits = ours_env._prefetch.hits if ours_env._prefetch is not None else 0
-    misses = ours_env._prefetch.misses if ours_env._prefetch is not None else 0
-    for env in {id(e): e for e in (ours_env, inline_env)}.values():
-        env.close()
+    ours_env.close()
     result = {
         "benchmark": "ppo_training_fps",
         "steps_per_run": steps,
         "repeats": args.repeats,
-        "prefetch_scenarios": workers,
-        "prefetch_hits": hits,
-        "prefetch_misses": misses,
         "fps_ours": head["ours"]["fps"],
         "fps_dummy": head["dummy"]["fps"],
         "env_overhead": overhead,
         "env_overhead_all": [r["env_overhead"] for r in reps],
-        "env_overhead_inline_draws": inline_med,
-        "env_overhead_inline_draws_all": [r["env_overhead_inline_draws"] for r in reps],
+        "env_overhead_same_train": same_med,
+        "env_overhead_same_train_all": [r["env_overhead_same_train"] for r in reps],
         "env_overhead_vs_all_zero_dummy": zeros_overhead,
         "all_zero_dummy": zeros,
         "env_share_of_wall": head["ours"]["env_share"],
@@ -298,7 +291,7 @@ def main() -> None:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     common.atomic_write_json(args.out, result)
     print(f"env overhead = 1 - fps_ours / fps_dummy = {overhead:.1%}, median of {args.repeats} "
-          f"(target < 25%); with every draw inline {inline_med:.1%} -> {args.out}")
+          f"(target < 25%); with train() at the dummy's time {same_med:.1%} -> {args.out}")
 
 
 if __name__ == "__main__":

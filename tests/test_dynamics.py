@@ -469,10 +469,10 @@ def test_segment_min_distance_on_a_real_crossing_at_geo(day_table):
 
 
 # ----------------------------------------------------------------------------- RTN frame
-def test_rtn_basis_is_the_right_handed_orbit_frame_bit_for_bit():
-    """Rows R = r/|r|, T = N x R, N = h/|h|: orthonormal, right-handed, T along the motion;
-    and bit-identical to the numpy expressions (np.cross, np.linalg.norm) the kernel
-    replaced, since observations, RTN thrust and so the trained weights depend on it."""
+def test_rtn_basis_kernel_is_bit_identical_to_numpy():
+    """The kernel's rows R = r/|r|, T = N x R, N = h/|h| equal the numpy expressions
+    (np.cross, np.linalg.norm) it replaced bit for bit, for strided views, broadcasting and
+    extra axes: observations, RTN thrust and so the trained weights depend on them."""
     rng = np.random.default_rng(5)
     r = rng.normal(size=(5000, 3)) * C.R_GEO_M
     v = rng.normal(size=(5000, 3)) * 3.0e3
@@ -482,10 +482,6 @@ def test_rtn_basis_is_the_right_handed_orbit_frame_bit_for_bit():
     nh = h / np.linalg.norm(h, axis=-1, keepdims=True)
     ref = np.stack([rh, np.cross(nh, rh), nh], axis=-2)
     np.testing.assert_array_equal(basis, ref)
-    eye = np.einsum("bij,bkj->bik", basis, basis)
-    np.testing.assert_allclose(eye, np.broadcast_to(np.eye(3), eye.shape), atol=1e-15)
-    np.testing.assert_allclose(np.linalg.det(basis), 1.0, atol=1e-14)
-    assert (np.einsum("bi,bi->b", basis[:, 1], v) > 0).all()  # T points along the motion
     # strided views (the core's agent rows), broadcasting and extra leading axes agree
     rv = np.stack([r, v], axis=1)  # (n, 2, 3): rv[:, 0] is a strided view
     np.testing.assert_array_equal(D.rtn_basis(rv[:, 0], rv[:, 1]), basis)

@@ -370,9 +370,6 @@ class TrainingConfig(_Model):
     reward_scale: PosFloat = 0.01
     validation_episodes: PosInt = 50
     torch_threads: PosInt = 1
-    # a background process draws each training env's next scenario while the current
-    # episode runs (satavoid.env.prefetch; the same draws, bit for bit); false: inline
-    prefetch_scenarios: bool = True
     use_checkpoint: Literal["best", "final"] = "best"
     tensorboard: bool = False
     # per-env scenario streams (env seed, rank); None: scenario.train.seed

@@ -17,14 +17,13 @@ from satavoid.config import Params
 from satavoid.env.core import BatchedCore
 from satavoid.env.gym_env import step_infos
 from satavoid.env.observation import CLIP, obs_dim, observe
-from satavoid.env.prefetch import ScenarioPrefetcher
 from satavoid.scenario.generator import ScenarioGenerator, Stage
 
 
 class SatAvoidVecEnv(VecEnv):
     def __init__(self, params: Params, n_envs: int, reward_set: str = "train",
                  split: str = "train", seed: int | None = None, stage: Stage | None = None,
-                 reward_scale: float = 1.0, prefetch: bool = False):
+                 reward_scale: float = 1.0):
         self.params = params
         self.reward_scale = float(reward_scale)  # what the learner sees; infos stay unscaled
         self.core = BatchedCore(params, n_envs, reward_set)
@@ -36,8 +35,6 @@ class SatAvoidVecEnv(VecEnv):
         self._ret = np.zeros(n_envs)
         self._len = np.zeros(n_envs, dtype=np.int64)
         self._actions = np.zeros((n_envs, 3))
-        # each env's next scenario drawn in the background (training.prefetch_scenarios)
-        self._prefetch = ScenarioPrefetcher(params) if prefetch else None
         obs_space = spaces.Box(-CLIP, CLIP, shape=(obs_dim(params),), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.render_mode = None
@@ -49,14 +46,9 @@ class SatAvoidVecEnv(VecEnv):
         self.stage = replace(stage or self.stage, **changes)
 
     def _draw(self, i: int):
-        seed, index = (self._seed, i), int(self._count[i])
-        pf = self._prefetch
-        bp = pf.take(i, seed, index, self.stage, self.split) if pf is not None else None
-        if bp is None:
-            bp = self.generator.draw(seed, index, stage=self.stage, split=self.split)
+        bp = self.generator.draw((self._seed, i), int(self._count[i]), stage=self.stage,
+                                 split=self.split)
         self._count[i] += 1
-        if pf is not None:
-            pf.request(i, seed, index + 1, self.stage, self.split)
         return bp
 
     # ------------------------------------------------------------------ VecEnv API
@@ -95,14 +87,8 @@ class SatAvoidVecEnv(VecEnv):
             obs = observe(self.core)
         return obs, (res.reward * self.reward_scale).astype(np.float32), done, infos
 
-    def stop_prefetch(self) -> None:
-        """End the background draws (the env goes on, drawing inline)."""
-        if self._prefetch is not None:
-            self._prefetch.close()
-            self._prefetch = None
-
     def close(self) -> None:
-        self.stop_prefetch()
+        pass
 
     def get_attr(self, attr_name, indices=None):
         return [getattr(self, attr_name)] * len(self._indices(indices))

@@ -25,6 +25,7 @@ import seaborn as sns  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
 
+from satavoid.astro.dynamics import rtn_basis  # noqa: E402
 from satavoid.config import Params  # noqa: E402
 from satavoid.evaluation.metrics import wilson_interval  # noqa: E402
 from satavoid.reporting.tables import display_name, order_controllers  # noqa: E402
@@ -678,15 +679,6 @@ def pick_collision_episode(episodes: pd.DataFrame, prefer_episode: int | None = 
     return None
 
 
-def _rtn_basis(r: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """(n, 3, 3): rows R, T, N of each state's RTN frame."""
-    rh = r / np.linalg.norm(r, axis=1, keepdims=True)
-    h = np.cross(r, v)
-    nh = h / np.linalg.norm(h, axis=1, keepdims=True)
-    th = np.cross(nh, rh)
-    return np.stack([rh, th, nh], axis=1)
-
-
 ENCOUNTER_COLS = ("step", "t_s", "r_x_m", "r_y_m", "r_z_m", "v_x_mps", "v_y_mps", "v_z_mps",
                   "action_x", "action_y", "action_z", "d_min_m", "debris_x_m", "debris_y_m",
                   "debris_z_m", "offset_r_m", "offset_t_m", "offset_n_m", "nearest_debris")
@@ -713,7 +705,7 @@ def _encounter(ctx: FigureContext, name: str, pick: tuple[str, int] | None, kind
     v = g[["v_x_mps", "v_y_mps", "v_z_mps"]].to_numpy(float)
     deb = g[["debris_x_m", "debris_y_m", "debris_z_m"]].to_numpy(float)
     act = g[["action_x", "action_y", "action_z"]].to_numpy(float)
-    basis = _rtn_basis(r, v)
+    basis = rtn_basis(r, v)  # (n, 3, 3): rows R, T, N
     # co-moving frame of the nominal slot, RTN axes: agent = its offset, debris = offset + rel
     agent = g[["offset_r_m", "offset_t_m", "offset_n_m"]].to_numpy(float)
     debris = agent + np.einsum("nij,nj->ni", basis, deb - r)

@@ -677,8 +677,7 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
     best_path = work_dir / "best.zip"
 
     base = SatAvoidVecEnv(training_env_params(params, algo), cfg.n_envs, reward_set="train",
-                          split="train", seed=env_seed(params), reward_scale=tr.reward_scale,
-                          prefetch=tr.prefetch_scenarios)
+                          split="train", seed=env_seed(params), reward_scale=tr.reward_scale)
     env = spec.wrap_env(base)
     tb = str(work_dir / "tensorboard") if tr.tensorboard else None
 
@@ -763,7 +762,6 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
                 reset_num_timesteps=state is None,
                 progress_bar=False,
             )
-        base.stop_prefetch()  # the worker process is not needed past training
         t_final = int(model.num_timesteps)
         final_path = work_dir / "final.zip"
         atomic_save_model(model, final_path)
