@@ -3,7 +3,7 @@
 One episode of 101 bodies (the agent plus 100 debris, seeded, near GEO), no thrust.
 
 ours       satavoid.astro.dynamics.propagate: RK4, 10 s steps, J2 + Sun + Moon, Sun/Moon from
-           one astropy call per episode on an 1800 s grid (ephemeris_table, built inside the
+           one ERFA table per episode on an 1800 s grid (ephemeris_table, built inside the
            timed region) and cubic Hermite interpolation inside the numba step kernel.
 reference  the paper's design: semi-implicit Euler at 1 s (Eq. 3), three astropy
            get_body_barycentric calls (earth, sun, moon) per 1 s step, and a Python loop over
