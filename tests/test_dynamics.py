@@ -468,6 +468,57 @@ def test_segment_min_distance_on_a_real_crossing_at_geo(day_table):
     assert s == pytest.approx(0.37, abs=1e-4)
 
 
+def test_episode_min_distance_equals_the_min_of_the_per_pair_minima():
+    """The core's per-episode closest approach skips pairs whose Hermite distance bound
+    rules them out; the result must be exactly the min over unmasked pairs of
+    segment_min_distance, folded into what `out` already held (earlier substeps)."""
+    rng = np.random.default_rng(17)
+    B, N, dt = 64, 40, 10.0
+    # log-uniform ranges 10 m .. 200 km, speeds 1 m/s .. 1.5 km/s, plus curved paths
+    p0 = rng.normal(size=(B, N, 3))
+    p0 *= (10 ** rng.uniform(1, 5.3, (B, N)) / np.linalg.norm(p0, axis=-1))[..., None]
+    w0 = rng.normal(size=(B, N, 3))
+    w0 *= (10 ** rng.uniform(0, 3.2, (B, N)) / np.linalg.norm(w0, axis=-1))[..., None]
+    w1 = w0 + rng.normal(size=(B, N, 3)) * 0.5  # a thrusting agent bends the path
+    p1 = p0 + 0.5 * (w0 + w1) * dt
+    # some pairs pass right through the step
+    hit = rng.random((B, N)) < 0.05
+    p0[hit] = -w0[hit] * dt * rng.uniform(0.1, 0.9, hit.sum())[:, None]
+    p1[hit] = p0[hit] + w0[hit] * dt
+    w1[hit] = w0[hit]
+    mask = rng.random((B, N)) < 0.8
+    mask[0] = False  # an episode with no debris at all
+
+    # episodes where the minimum is a curved path whose endpoints are not the nearest: the
+    # path leaves and returns to (d, 0, 0), m0 = -m1 along x, and dips to d - a/4 mid-step,
+    # while another object sits at `other` (only the Hermite bulge term of the bound keeps
+    # the loop from being skipped)
+    def loop(b, d, a, other):
+        mask[b] = False
+        mask[b, :2] = True
+        p0[b, 0] = p1[b, 0] = (d, 0.0, 0.0)
+        w0[b, 0] = (-a / dt, 0.0, 0.0)
+        w1[b, 0] = (a / dt, 0.0, 0.0)
+        p0[b, 1] = p1[b, 1] = (0.0, other, 0.0)
+        w0[b, 1] = w1[b, 1] = 0.0
+
+    loop(1, 100.0, 390.0, 50.0)  # dips to 2.5 m; the other object stays at 50 m
+    loop(2, 100.0, 12.0, 98.0)  # dips to 97 m, just below the other's 98 m
+    per_pair, _ = D.segment_min_distance(p0, w0, p1, w1, dt)
+    ref = np.where(mask, per_pair, np.inf).min(axis=1)
+    out = np.full(B, np.inf)
+    D.episode_min_distance(p0, w0, p1, w1, mask, dt, out)
+    np.testing.assert_array_equal(out, ref)
+    assert out[0] == np.inf and np.isfinite(out[1:]).all()
+    assert out[1] == pytest.approx(2.5, abs=1e-9) and out[2] == pytest.approx(97.0, abs=1e-9)
+    assert (ref < 100.0).sum() > 5  # close passes were part of it
+    # folding: a smaller value already in `out` stays; a larger one is replaced
+    prior = np.where(np.arange(B) % 2 == 0, 0.5 * ref, 2.0 * ref)
+    out = prior.copy()
+    D.episode_min_distance(p0, w0, p1, w1, mask, dt, out)
+    np.testing.assert_array_equal(out, np.minimum(prior, ref))
+
+
 # ----------------------------------------------------------------------------- RTN frame
 def test_rtn_basis_kernel_is_bit_identical_to_numpy():
     """The kernel's rows R = r/|r|, T = N x R, N = h/|h| equal the numpy expressions
