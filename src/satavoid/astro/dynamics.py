@@ -445,11 +445,9 @@ def _segment_min_kernel(p0, w0, p1, w1, dt, iters, d_out, s_out):
         s_out[n] = sb
 
 
-def _norm_1(x):
+@njit(cache=True)
+def _norm_vec3(x):
     return np.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
-
-
-_norm_jit = njit(cache=True)(_norm_1)
 
 # Hermite basis bounds on [0, 1]: |h10|, |h11| <= 4/27 and 0 <= h01 <= 1, so with
 # p(s) = p0 + h01 (p1 - p0) + h10 m0 + h11 m1 (and the same from p1's side),
@@ -465,20 +463,24 @@ def _episode_min_kernel(p0, w0, p1, w1, mask, dt, iters, out):
     m1 = np.empty(3)
     dp = np.empty(3)
     B, N = mask.shape
+    far_end = np.empty(N)  # max(|p0|, |p1|) per pair
     for b in range(B):
         # an upper bound on the minimum: the nearest endpoint (and what earlier substeps had)
         upper = out[b]
         for n in range(N):
             if mask[b, n]:
-                upper = min(upper, _norm_jit(p0[b, n]), _norm_jit(p1[b, n]))
+                d0 = _norm_vec3(p0[b, n])
+                d1 = _norm_vec3(p1[b, n])
+                upper = min(upper, d0, d1)
+                far_end[n] = max(d0, d1)
         best = out[b]
         for n in range(N):
             if not mask[b, n]:
                 continue
             for i in range(3):
                 dp[i] = p1[b, n, i] - p0[b, n, i]
-            lower = (max(_norm_jit(p0[b, n]), _norm_jit(p1[b, n])) - _norm_jit(dp)
-                     - _H_MAX * dt * (_norm_jit(w0[b, n]) + _norm_jit(w1[b, n])))
+            lower = (far_end[n] - _norm_vec3(dp)
+                     - _H_MAX * dt * (_norm_vec3(w0[b, n]) + _norm_vec3(w1[b, n])))
             if lower > upper * (1.0 + 1e-9) + 1e-6:  # cannot be the minimum (with margin)
                 continue
             q, _ = _pair_min(p0[b, n], w0[b, n], p1[b, n], w1[b, n], dt, iters, m0, m1)
@@ -512,17 +514,9 @@ def segment_min_distance(p0, w0, p1, w1, dt_s: float, newton_iters: int = 8):
     steps) and the smallest of those minima and both ends is returned. Returns
     (d_min, s_min), s_min in [0, 1] the fraction of the step at which it occurs.
     """
-    arrs = (p0, w0, p1, w1)
-    shape = p0.shape if isinstance(p0, np.ndarray) else None
-    if shape is not None and all(
-        isinstance(a, np.ndarray) and a.shape == shape and a.dtype == np.float64
-        and a.flags.c_contiguous for a in arrs
-    ):  # the step loop's case: reshape views, no copies
-        flat = [a.reshape(-1, 3) for a in arrs]
-    else:
-        arrs = [np.ascontiguousarray(np.asarray(x, float)) for x in arrs]
-        shape = np.broadcast_shapes(*(a.shape for a in arrs))
-        flat = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, 3) for a in arrs]
+    arrs = [np.ascontiguousarray(np.asarray(x, float)) for x in (p0, w0, p1, w1)]
+    shape = np.broadcast_shapes(*(a.shape for a in arrs))
+    flat = [np.ascontiguousarray(np.broadcast_to(a, shape)).reshape(-1, 3) for a in arrs]
     d = np.empty(len(flat[0]))
     s = np.empty(len(flat[0]))
     _segment_min_kernel(flat[0], flat[1], flat[2], flat[3], float(dt_s), int(newton_iters), d, s)

@@ -33,11 +33,6 @@ def step_infos(res: StepResult, core: BatchedCore) -> list[dict]:
     return [dict(zip(names, row[:-2]), outcome=row[-2], collided=row[-1]) for row in rows]
 
 
-def step_info(res: StepResult, core: BatchedCore, i: int) -> dict:
-    """The per-step info dict of episode i (see step_infos)."""
-    return step_infos(res, core)[i]
-
-
 class SatAvoidEnv(gym.Env):
     """`gymnasium.make("satavoid/SatAvoid-v0")`.
 
@@ -98,4 +93,4 @@ class SatAvoidEnv(gym.Env):
         res = self.core.step(a[None])
         obs = observe(self.core)[0]
         return (obs, float(res.reward[0]), bool(res.terminated[0]), bool(res.truncated[0]),
-                step_info(res, self.core, 0))
+                step_infos(res, self.core)[0])
