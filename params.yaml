@@ -38,6 +38,8 @@ tle:
   synthetic_geo_count: 600
   synthetic_debris_count: 200
   synthetic_epoch_utc: '2024-12-03T00:00:00'
+  max_epoch_age_days: 60.0
+  max_epoch_ahead_days: 30.0
   geo_mean_motion_rev_per_day:
   - 0.9
   - 1.1
@@ -233,11 +235,12 @@ evaluation:
   batch_size: 250
   telemetry: true
   row_group_rows: 200000
-  require_models: false
+  require_models: true
   models_dir: models
 tracking:
   tracking_uri: null
   experiment_name: satavoid
+  timeout_s: 10.0
 report:
   dpi: 150
   sample_episodes: 3

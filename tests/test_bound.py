@@ -129,7 +129,9 @@ def test_bound_positive_on_collision_courses_zero_when_clear(params, blueprints)
 
 def test_threats_beyond_the_episode_do_not_count(params, blueprints):
     # TCAs are 170-220 s: after the end
-    short = make_params({"env": {"max_steps": 10}, "physics": {"thrust_frame": "eci"}})
+    # (a 10-step episode with TCAs up to step 22 is refused at load: model_copy skips that)
+    eci = make_params({"physics": {"thrust_frame": "eci"}})
+    short = eci.model_copy(update={"env": eci.env.model_copy(update={"max_steps": 10})})
     assert (BD.dv_bounds(short, blueprints[:5]) == 0.0).all()
 
 

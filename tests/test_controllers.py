@@ -17,7 +17,9 @@ from satavoid.astro.ephemeris import ephemeris_table
 from satavoid.controllers import CONTROLLER_NAMES, make_controller
 from satavoid.controllers.impulsive import ImpulsiveController
 from satavoid.controllers.learned import SB3Policy, dqn_action_table
+from satavoid.controllers.model_spec import save_model
 from satavoid.controllers.rule_based import RuleBasedController
+from satavoid.env.action import deadband
 from satavoid.env.core import COLLISION, BatchedCore
 from satavoid.scenario.blueprint import Blueprint
 from satavoid.scenario.generator import ScenarioGenerator, episode_duration_s
@@ -352,8 +354,7 @@ def test_sb3_policy_acts_deterministically_on_the_observation(params, tmp_path, 
     else:
         model = DQN("MlpPolicy", Stub(), learning_starts=0, buffer_size=100, seed=0,
                     device="cpu")
-    path = tmp_path / "model.zip"
-    model.save(path)
+    path = save_model(model, tmp_path / "model.zip", params, algo)
     pol = make_controller(algo, params, model_path=path)
     assert pol.name == algo
     bps = [encounter(params, *HEAD_ON), encounter(params, R_HAT, 100.0, 200.0)]
@@ -365,5 +366,7 @@ def test_sb3_policy_acts_deterministically_on_the_observation(params, tmp_path, 
     ref, _ = model.predict(observe(core), deterministic=True)
     if algo == "dqn":
         ref = dqn_action_table(params.training.dqn.a0)[ref]
+    else:  # the PPO head: clip, then the throttle deadband (params.yaml: 0.05)
+        ref = deadband(np.asarray(ref, dtype=float), params.training.ppo.action_deadband)
     np.testing.assert_allclose(a, np.clip(ref, -1, 1))
     np.testing.assert_array_equal(pol.act(core), a)

@@ -25,7 +25,7 @@ RR, RV, UV, UM, LSPEED, LMISS, TCA, MASK = (slice(0, 3), slice(3, 6), slice(6, 9
 
 @pytest.fixture(scope="module")
 def params():
-    return make_params({"env": {"max_steps": 60, "obs_debris": 6},
+    return make_params({"env": {"max_steps": 60, "obs_debris": 6, "relative_slots": None},
                         "scenario": {"n_debris": [3, 6], "max_debris": 6}})
 
 

@@ -16,6 +16,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from satavoid.config import parse_params
 from satavoid.controllers.learned import dqn_action_table
+from satavoid.controllers.model_spec import save_model
 from satavoid.env.vec_env import SatAvoidVecEnv
 from satavoid.training import common, dqn, ppo
 
@@ -28,6 +29,7 @@ STAGES = [
 
 def tiny_params(workspace, **training):
     tr = {
+        "use_checkpoint": "best",
         "curriculum": STAGES,
         "eval_every_steps": 256,
         "validation_episodes": 4,
@@ -40,7 +42,7 @@ def tiny_params(workspace, **training):
     }
     tr.update(training)
     return parse_params({
-        "env": {"max_steps": 30, "obs_debris": 4},
+        "env": {"max_steps": 30, "obs_debris": 4, "relative_slots": None},
         "scenario": {"max_debris": 4, "n_debris": [2, 4]},
         "training": tr,
         "tracking": {"tracking_uri": f"sqlite:///{workspace}/mlflow.db"},
@@ -299,9 +301,10 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     from satavoid.env.observation import observe
     from satavoid.env.vec_env import ActionHeadVecEnv
 
-    params = tiny_params(tmp_path, ppo={"total_timesteps": 256, "n_envs": 2, "n_steps": 64,
-                                        "batch_size": 32, "n_epochs": 1, "net_arch": [16],
-                                        "action_deadband": 0.4})
+    params = tiny_params(tmp_path, curriculum=STAGES[:1],
+                         ppo={"total_timesteps": 256, "n_envs": 2, "n_steps": 64,
+                              "batch_size": 32, "n_epochs": 1, "net_arch": [16],
+                              "action_deadband": 0.4})
     head = action_head(params, "ppo")
     base = SatAvoidVecEnv(params, 2, seed=3)
     env = ActionHeadVecEnv(base, head)
@@ -313,8 +316,7 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     env.step_wait()
 
     model = ppo.make_model(params, env)
-    path = tmp_path / "m.zip"
-    model.save(path)
+    path = save_model(model, tmp_path / "m.zip", params, "ppo")
     core = BatchedCore(params, 3, "eval")
     core.load(np.arange(3), common.validation_blueprints(params, 3))
     obs = observe(core)

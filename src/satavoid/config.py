@@ -2,40 +2,172 @@
 
 `load_params()` is the only way code reads params.yaml. Any unknown, mistyped or
 out-of-range key stops with a `ConfigError` whose message names the dotted key path.
+
+Scalars are strict (`Float`, `Int`, `Bool`): a float is finite (no .inf / .nan, in any
+spelling) and takes a number, YAML ints included, but no bool and no string (except the
+exponent notation PyYAML leaves a string, 3e-4); an int takes an integer or a whole float
+(1.0e+6, 1e6), never a bool, a string such as "10", or 10.5; a bool takes a YAML boolean
+only. The file must be a non-empty mapping without repeated keys. The schema's
+defaults are params.yaml's values (tests/test_config.py checks every key), and the
+cross-checks below catch at load what would otherwise fail far away or silently.
 """
 
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
+import re
+from datetime import date, datetime, timedelta
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    AllowInfNan,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    Strict,
+    ValidationError,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_PARAMS = REPO_ROOT / "params.yaml"
 
-PosFloat = Annotated[float, Field(gt=0)]
-NonNegFloat = Annotated[float, Field(ge=0)]
-Prob = Annotated[float, Field(ge=0, le=1)]
-PosInt = Annotated[int, Field(gt=0)]
-NonNegInt = Annotated[int, Field(ge=0)]
-Seed = Annotated[int, Field(ge=0, lt=2**63)]
+
+# a number in exponent notation without a dot or an exponent sign (3e-4, 1e6) is a float
+# in YAML 1.2 and JSON, but a string to PyYAML (YAML 1.1): taken as the number it means
+_SCI_NUMBER = re.compile(r"[-+]?([0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+")
+
+
+def _sci_to_float(value: Any) -> Any:
+    if isinstance(value, str) and _SCI_NUMBER.fullmatch(value):
+        return float(value)
+    return value
+
+
+def _whole_float_to_int(value: Any) -> Any:
+    # a whole float (1.0e+6, or 1e6 as above) for an int field; 10.5, inf and nan stay
+    # floats and fail
+    value = _sci_to_float(value)
+    if type(value) is float and value.is_integer():
+        return int(value)
+    return value
+
+
+# the scalar types every field is built from (strict: see the module docstring)
+Float = Annotated[float, BeforeValidator(_sci_to_float), Strict(), AllowInfNan(False)]
+Int = Annotated[int, BeforeValidator(_whole_float_to_int), Strict()]
+Bool = Annotated[bool, Strict()]
+
+PosFloat = Annotated[Float, Field(gt=0)]
+NonNegFloat = Annotated[Float, Field(ge=0)]
+Prob = Annotated[Float, Field(ge=0, le=1)]
+PosInt = Annotated[Int, Field(gt=0)]
+NonNegInt = Annotated[Int, Field(ge=0)]
+Seed = Annotated[Int, Field(ge=0, lt=2**63)]
+
+# epochs the builtin ephemeris (ERFA epv00 / moon98, astropy's `builtin`) is used for
+EPOCH_MIN_UTC = datetime(1950, 1, 1)
+EPOCH_MAX_UTC = datetime(2100, 1, 1)
 
 
 class ConfigError(ValueError):
     """A params.yaml problem; the message names the offending key."""
 
 
+class _KeyedError(ValueError):
+    """A validator's error about `key` (dotted, relative to the model that raises it), so
+    the ConfigError names the full dotted path, e.g. scenario.collision.ttc_steps."""
+
+    def __init__(self, key: str, message: str):
+        super().__init__(message)
+        self.key = key
+
+
 class _Model(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True,
+                              allow_inf_nan=False)
 
 
 def _check_range(name: str, lo: float, hi: float) -> None:
     if lo > hi:
-        raise ValueError(f"{name}: lower bound {lo} exceeds upper bound {hi}")
+        raise _KeyedError(name, f"lower bound {lo} exceeds upper bound {hi}")
+
+
+def parse_utc_epoch(value: str) -> datetime:
+    """`value`, an ISO-8601 UTC date-time string, as a naive UTC datetime. ValueError unless
+    it parses, carries no offset other than UTC (Z, +00:00) and lies in
+    [EPOCH_MIN_UTC, EPOCH_MAX_UTC), the range the builtin ephemeris is used for."""
+    if isinstance(value, (date, datetime)):
+        raise ValueError("must be a quoted string: YAML reads an unquoted date-time as a "
+                         f"timestamp; write it as '{value.isoformat()}'")
+    if not isinstance(value, str):
+        raise ValueError(f"must be an ISO-8601 UTC date-time string, got {type(value).__name__}")
+    try:
+        t = datetime.fromisoformat(value)
+    except ValueError:
+        raise ValueError(f"must be an ISO-8601 UTC date-time such as '2024-12-03T00:00:00' "
+                         f"(got {value!r})") from None
+    if t.tzinfo is not None:
+        if t.utcoffset() != timedelta(0):
+            raise ValueError(f"must be UTC (no offset, Z or +00:00), got {value!r}")
+        t = t.replace(tzinfo=None)  # the offset is zero
+    if not EPOCH_MIN_UTC <= t < EPOCH_MAX_UTC:
+        raise ValueError(f"{value!r} is outside {EPOCH_MIN_UTC.year}..{EPOCH_MAX_UTC.year}, "
+                         "the range the builtin Sun/Moon ephemeris is used for")
+    return t
+
+
+def check_utc_epoch(value: Any) -> str:
+    """The epoch validator of the schema (`UtcEpoch`): `value` if `parse_utc_epoch` takes it."""
+    parse_utc_epoch(value)
+    return value
+
+
+# an ISO-8601 UTC date-time string (scenario.epoch_utc, tle.synthetic_epoch_utc)
+UtcEpoch = Annotated[str, BeforeValidator(check_utc_epoch)]
+
+_ASTROPY_KERNEL_NAME = re.compile(r"de[0-9][0-9][0-9]s?")  # astropy downloads these names
+_SPK_HEADERS = (b"DAF/SPK", b"NAIF/DAF")  # first bytes of a SPICE SPK file (jplephem)
+
+
+def check_ephemeris(value: str, root: Path | None = None) -> str:
+    """physics.ephemeris: `builtin`, or the path of a local JPL SPK kernel file (.bsp);
+    relative paths are taken from `root` (the params file's folder; None: the working
+    directory). Anything else would make astropy download a kernel (or fail) mid-run."""
+    allowed = ("allowed: 'builtin' (the default), or the path of an existing local JPL SPK "
+               "kernel file ending in .bsp (e.g. /data/de440s.bsp)")
+    if value == "builtin":
+        return value
+    if not value.lower().endswith(".bsp"):
+        raise ValueError(f"{value!r} is neither 'builtin' nor a .bsp kernel file; {allowed}; "
+                         "kernel names and URLs are not accepted (no downloads)")
+    if _ASTROPY_KERNEL_NAME.match(value.lower()):
+        raise ValueError(f"{value!r}: astropy takes a value starting with de<3 digits> as a "
+                         f"kernel name to download, not as a file; write './{value}' or an "
+                         f"absolute path; {allowed}")
+    path = Path(value).expanduser()
+    if not path.is_absolute():
+        path = (root if root is not None else Path.cwd()) / path
+    if not path.is_file():
+        raise ValueError(f"kernel file {str(path)!r} does not exist (or is not a file); "
+                         f"{allowed}")
+    with path.open("rb") as fh:
+        head = fh.read(8).upper().rstrip()
+    if not head.startswith(_SPK_HEADERS):
+        raise ValueError(f"{str(path)!r} is not a SPICE SPK kernel (starts with {head!r}, not "
+                         f"'DAF/SPK'); {allowed}")
+    if importlib.util.find_spec("jplephem") is None:
+        raise ValueError(f"{value!r}: a .bsp ephemeris needs the jplephem package (not "
+                         "installed); use 'builtin' or install jplephem")
+    return value
 
 
 # --------------------------------------------------------------------------- physics
@@ -43,9 +175,11 @@ class PhysicsConfig(_Model):
     integrator: Literal["rk4", "semi_implicit_euler"] = "rk4"
     integration_step_s: PosFloat = 10.0
     control_interval_s: PosFloat = 10.0
-    j2: bool = True
-    sun: bool = True
-    moon: bool = True
+    j2: Bool = True
+    sun: Bool = True
+    moon: Bool = True
+    # `builtin`, or a local JPL SPK kernel file (.bsp; relative: from the params file's
+    # folder); see check_ephemeris
     ephemeris: str = "builtin"
     ephemeris_grid_s: PosFloat = 1800.0
     # rtn: the `relative` observation is agent-centred RTN, so actions share its frame (an
@@ -58,11 +192,17 @@ class PhysicsConfig(_Model):
     def _substeps(self) -> PhysicsConfig:
         n = self.control_interval_s / self.integration_step_s
         if abs(n - round(n)) > 1e-9 or round(n) < 1:
-            raise ValueError(
+            raise _KeyedError(
+                "control_interval_s",
                 "control_interval_s must be a whole multiple of integration_step_s "
                 f"(got {self.control_interval_s} / {self.integration_step_s})"
             )
         return self
+
+    @field_validator("ephemeris")
+    @classmethod
+    def _ephemeris(cls, value: str, info: ValidationInfo) -> str:
+        return check_ephemeris(value, (info.context or {}).get("root"))
 
     @property
     def substeps(self) -> int:
@@ -84,7 +224,7 @@ class TleConfig(_Model):
     backoff_s: NonNegFloat = 2.0
     min_refetch_interval_s: NonNegFloat = 7200.0
     user_agent: str = "satavoid/0.1 (research pipeline; collision-avoidance study)"
-    offline: bool = False
+    offline: Bool = False
     snapshot_dir: str | None = "../shared/data/celestrak-2024-12-03"
     snapshot_files: dict[str, str] = Field(
         default_factory=lambda: {
@@ -98,13 +238,20 @@ class TleConfig(_Model):
     synthetic_seed: Seed = 424242
     synthetic_geo_count: PosInt = 600
     synthetic_debris_count: PosInt = 200
-    synthetic_epoch_utc: str = "2024-12-03T00:00:00"  # newest epoch of the synthetic catalog
+    synthetic_epoch_utc: UtcEpoch = "2024-12-03T00:00:00"  # newest epoch of the synthetic catalog
+    # Epoch sanity window (satavoid.astro.tle.epoch_window): an element set is rejected when
+    # its epoch is more than max_epoch_age_days before, or max_epoch_ahead_days after, the
+    # catalogue's reference time (download time; snapshot: its file's median epoch;
+    # synthetic: synthetic_epoch_utc). Measured on celestrak-2024-12-03: up to 28.3 days
+    # before (debris groups) and 15.0 days after (TESS) a file's median epoch.
+    max_epoch_age_days: PosFloat = 60.0
+    max_epoch_ahead_days: NonNegFloat = 30.0
     # GEO-regime classifier (satavoid.astro.tle.geo_mask), used to cut the snapshot's
     # active.tle down to the `geo` group: mean motion in [lo, hi] rev/day, eccentricity
     # below the maximum, inclination up to the maximum (180: IGSO ring crossers included).
     geo_mean_motion_rev_per_day: tuple[PosFloat, PosFloat] = (0.9, 1.1)
-    geo_max_eccentricity: Annotated[float, Field(gt=0, le=1)] = 0.1
-    geo_max_inclination_deg: Annotated[float, Field(gt=0, le=180)] = 180.0
+    geo_max_eccentricity: Annotated[Float, Field(gt=0, le=1)] = 0.1
+    geo_max_inclination_deg: Annotated[Float, Field(gt=0, le=180)] = 180.0
     out_dir: str = "data/raw/tle"
 
     @model_validator(mode="after")
@@ -112,14 +259,6 @@ class TleConfig(_Model):
         _check_range("geo_mean_motion_rev_per_day", *self.geo_mean_motion_rev_per_day)
         if len(set(self.groups)) != len(self.groups):
             raise ValueError(f"groups must not repeat (got {list(self.groups)})")
-        from datetime import datetime
-
-        try:
-            datetime.fromisoformat(self.synthetic_epoch_utc)
-        except ValueError:
-            raise ValueError(
-                f"synthetic_epoch_utc must be an ISO date-time (got {self.synthetic_epoch_utc!r})"
-            ) from None
         return self
 
 
@@ -131,8 +270,10 @@ class SplitConfig(_Model):
 
 class CollisionConfig(_Model):
     probability: Prob = 1.0
-    guarantee: bool = False
+    guarantee: Bool = False
     n_threats: tuple[PosInt, PosInt] = (1, 1)
+    # a threat's closest approach falls inside control step k of the episode, k drawn
+    # uniformly from [lo, hi] (scenario generator): hi must stay below every episode length
     ttc_steps: tuple[PosInt, PosInt] = (18, 22)
     miss_fraction: tuple[NonNegFloat, NonNegFloat] = (0.0, 0.5)
     max_redraws: PosInt = 50
@@ -143,15 +284,18 @@ class CollisionConfig(_Model):
         _check_range("ttc_steps", *self.ttc_steps)
         _check_range("miss_fraction", *self.miss_fraction)
         if self.miss_fraction[1] >= 1.0:
-            raise ValueError("miss_fraction must stay below 1 (a fraction of r_eff)")
+            raise _KeyedError("miss_fraction",
+                              "miss_fraction must stay below 1 (a fraction of r_eff)")
         return self
 
 
 class ScenarioConfig(_Model):
     source: Literal["synthetic", "tle"] = "synthetic"
-    epoch_utc: str = "2024-12-03T00:00:00"
+    # episodes start at epoch_utc + U(0, epoch_spread_days) (synthetic source), inside
+    # [EPOCH_MIN_UTC, EPOCH_MAX_UTC)
+    epoch_utc: UtcEpoch = "2024-12-03T00:00:00"
     epoch_spread_days: NonNegFloat = 365.0
-    slot_longitude_deg: tuple[float, float] = (-180.0, 180.0)
+    slot_longitude_deg: tuple[Float, Float] = (-180.0, 180.0)
     agent_mass_kg: PosFloat = 1000.0
     agent_fuel_kg: PosFloat = 300.0
     sat_radius_m: PosFloat = 5.0
@@ -175,12 +319,28 @@ class ScenarioConfig(_Model):
         _check_range("relative_speed_mps", *self.relative_speed_mps)
         _check_range("slot_longitude_deg", *self.slot_longitude_deg)
         if self.n_debris[1] > self.max_debris:
-            raise ValueError(f"n_debris upper bound {self.n_debris[1]} exceeds max_debris")
+            raise _KeyedError("n_debris", f"n_debris upper bound {self.n_debris[1]} exceeds "
+                              f"max_debris ({self.max_debris})")
+        if self.collision.n_threats[1] > self.n_debris[0]:
+            # the generator caps the threats at the episode's object count: silently fewer
+            raise _KeyedError(
+                "collision.n_threats",
+                f"upper bound {self.collision.n_threats[1]} exceeds the lower bound of "
+                f"scenario.n_debris ({self.n_debris[0]}): threats are part of the episode's "
+                "objects, so an episode with fewer objects would silently get fewer threats")
         if self.agent_fuel_kg >= self.agent_mass_kg:
-            raise ValueError("agent_fuel_kg must be below agent_mass_kg (wet mass)")
+            raise _KeyedError("agent_fuel_kg",
+                              "agent_fuel_kg must be below agent_mass_kg (wet mass)")
         seeds = {self.train.seed, self.validation.seed, self.eval.seed}
         if len(seeds) != 3:
-            raise ValueError("train, validation and eval split seeds must differ")
+            raise _KeyedError("train.seed", "train, validation and eval split seeds must differ")
+        end = parse_utc_epoch(self.epoch_utc) + timedelta(days=self.epoch_spread_days)
+        if end > EPOCH_MAX_UTC:
+            raise _KeyedError(
+                "epoch_spread_days",
+                f"epoch_utc {self.epoch_utc!r} + epoch_spread_days ({self.epoch_spread_days}) "
+                f"= {end.isoformat()} passes {EPOCH_MAX_UTC.isoformat()}, the end of the range "
+                "the builtin Sun/Moon ephemeris is used for")
         return self
 
     @property
@@ -195,7 +355,7 @@ class EnvConfig(_Model):
     obs_debris: PosInt = 100
     # `relative` only: how many debris slots the observation shows, the most threatening
     # first (null: all obs_debris); the physics always simulates every debris
-    relative_slots: PosInt | None = None
+    relative_slots: PosInt | None = 8
     station_keeping_tolerance_m: PosFloat = 50_000.0
     threat_horizon_s: PosFloat = 3600.0  # observation: approaching objects ranked by miss
     position_scale_m: PosFloat = 100_000.0
@@ -263,10 +423,10 @@ class RewardConfig(_Model):
 
 # --------------------------------------------------------------------------- controllers
 class RuleBasedConfig(_Model):
-    alpha_d: float = 3.0
-    alpha_tau: float = 2.5
+    alpha_d: Float = 3.0
+    alpha_tau: Float = 2.5
     tau_crit_s: PosFloat = 240.0
-    beta: float = 0.35
+    beta: Float = 0.35
     trigger_distance_factor: PosFloat = 4.0
 
 
@@ -280,12 +440,12 @@ class OptimalConfig(_Model):
     # planned closest approach = clearance_factor * r_eff: the smallest factor measured to
     # keep >= 99.5% success on the eval split (1.0001: 100%, 6 mm at r_eff = 60 m; 1.0: 50%,
     # the plan lands on the threshold itself), docs/optimal.md
-    clearance_factor: Annotated[float, Field(ge=1.0)] = 1.0001
+    clearance_factor: Annotated[Float, Field(ge=1.0)] = 1.0001
     fd_step_mps: PosFloat = 1e-3  # finite-difference delta-v for the state-transition block
     max_iterations: PosInt = 20  # burn-schedule fixed point + simulated-feasibility corrections
-    replan: bool = False  # re-plan when a new object comes on a collision course
+    replan: Bool = False  # re-plan when a new object comes on a collision course
     replan_horizon_s: PosFloat = 600.0  # screening horizon of the re-plan trigger
-    bound_margin: Annotated[float, Field(ge=0, lt=1)] = 1e-3  # dv_bound_mps *= (1 - margin)
+    bound_margin: Annotated[Float, Field(ge=0, lt=1)] = 1e-3  # dv_bound_mps *= (1 - margin)
 
 
 class ControllersConfig(_Model):
@@ -313,13 +473,13 @@ class PPOConfig(_Model):
     ent_coef: NonNegFloat = 0.01
     vf_coef: NonNegFloat = 0.5
     max_grad_norm: PosFloat = 0.5
-    gamma: Annotated[float, Field(gt=0, le=1)] = 0.995
-    gae_lambda: Annotated[float, Field(gt=0, le=1)] = 0.95
+    gamma: Annotated[Float, Field(gt=0, le=1)] = 0.995
+    gae_lambda: Annotated[Float, Field(gt=0, le=1)] = 0.95
     clip_range: PosFloat = 0.2
     target_kl: PosFloat | None = 0.01
-    log_std_init: float = 0.0  # SB3's default (the paper does not say)
+    log_std_init: Float = -0.5  # SB3's default is 0.0 (the paper does not say)
     # action head: per-component deadband of the throttle (satavoid.env.action); 0 = paper
-    action_deadband: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    action_deadband: Annotated[Float, Field(ge=0, lt=1)] = 0.05
     # training episodes end (truncated, value-bootstrapped) after this many control steps
     # (Params.training_episode_steps); None, or a value >= env.max_steps: env.max_steps.
     # Validation and evaluation always run
@@ -331,17 +491,31 @@ class PPOConfig(_Model):
     max_episode_steps: PosInt | None = 100
     seed: Seed = 7
 
+    @model_validator(mode="after")
+    def _batch(self) -> PPOConfig:
+        rollout = self.n_steps * self.n_envs
+        if self.batch_size > rollout:
+            # SB3 would silently train on one whole-rollout mini-batch instead
+            raise _KeyedError(
+                "batch_size",
+                f"batch_size ({self.batch_size}) exceeds the rollout size n_steps * n_envs "
+                f"({self.n_steps} * {self.n_envs} = {rollout})")
+        if self.batch_size < 2:
+            raise _KeyedError("batch_size", "batch_size must be at least 2 (SB3 normalizes the "
+                              "advantages per mini-batch)")
+        return self
+
 
 class DQNConfig(_Model):
     total_timesteps: PosInt = 1_000_000
     n_envs: PosInt = 8
     net_arch: tuple[PosInt, ...] = (64, 64)
-    a0: Annotated[float, Field(gt=0, le=1)] = 1.0
+    a0: Annotated[Float, Field(gt=0, le=1)] = 1.0
     learning_rate: PosFloat = 3e-4
     buffer_size: PosInt = 200_000
     learning_starts: NonNegInt = 10_000
     batch_size: PosInt = 256
-    gamma: Annotated[float, Field(gt=0, le=1)] = 0.995
+    gamma: Annotated[Float, Field(gt=0, le=1)] = 0.995
     train_freq: PosInt = 4
     gradient_steps: PosInt = 1
     target_update_interval: PosInt = 10_000
@@ -353,6 +527,15 @@ class DQNConfig(_Model):
     max_episode_steps: PosInt | None = None
     seed: Seed = 11
     log_every_steps: PosInt = 10_000  # progress.csv / MLflow row interval (PPO: every rollout)
+
+    @model_validator(mode="after")
+    def _starts(self) -> DQNConfig:
+        if self.learning_starts >= self.total_timesteps:
+            raise _KeyedError(
+                "learning_starts",
+                f"learning_starts ({self.learning_starts}) is not below total_timesteps "
+                f"({self.total_timesteps}): DQN would never train")
+        return self
 
 
 class TrainingConfig(_Model):
@@ -370,8 +553,8 @@ class TrainingConfig(_Model):
     reward_scale: PosFloat = 0.01
     validation_episodes: PosInt = 50
     torch_threads: PosInt = 1
-    use_checkpoint: Literal["best", "final"] = "best"
-    tensorboard: bool = False
+    use_checkpoint: Literal["best", "final"] = "final"
+    tensorboard: Bool = False
     # per-env scenario streams (env seed, rank); None: scenario.train.seed
     env_seed: Seed | None = None
     # resume checkpoints (model, env, RNG, callbacks; DQN: replay buffer) every this many
@@ -380,6 +563,28 @@ class TrainingConfig(_Model):
     cache_dir: str = ".cache/train"
     ppo: PPOConfig = PPOConfig()
     dqn: DQNConfig = DQNConfig()
+
+    @model_validator(mode="after")
+    def _curriculum(self) -> TrainingConfig:
+        names = [st.name for st in self.curriculum]
+        for name in names:
+            if names.count(name) > 1:
+                raise _KeyedError("curriculum", f"stage name {name!r} repeats (stage names "
+                                  f"label the progress rows and metrics; got {names})")
+        # stage k starts at the sum of the earlier stages' steps (training.common.Curriculum);
+        # one that starts at or after the budget would never be trained
+        start = 0
+        for st in self.curriculum:
+            for algo in ("ppo", "dqn"):
+                total = getattr(self, algo).total_timesteps
+                if start >= total:
+                    raise _KeyedError(
+                        "curriculum",
+                        f"stage {st.name!r} starts at step {start} (the earlier stages' "
+                        f"steps), at or after training.{algo}.total_timesteps ({total}): "
+                        "it would never be trained; shorten the stages or raise the budget")
+            start += st.steps
+        return self
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -391,23 +596,40 @@ class EvaluationConfig(_Model):
                                "optimal"], ...] = CONTROLLER_KEYS
     episodes: PosInt | None = None  # None: the whole eval split
     batch_size: PosInt = 250
-    telemetry: bool = True
+    telemetry: Bool = True
     row_group_rows: PosInt = 200_000
-    require_models: bool = False  # False: a missing ppo/dqn model is skipped with a notice
+    # a listed ppo/dqn without its model stops the stage; false: skipped with a notice
+    require_models: Bool = True
     models_dir: str = "models"
+
+    @field_validator("controllers")
+    @classmethod
+    def _unique(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        for key in value:
+            if value.count(key) > 1:
+                raise ValueError(f"controller {key!r} is listed more than once ({list(value)})")
+        return value
 
 
 class TrackingConfig(_Model):
     tracking_uri: str | None = None  # None: $MLFLOW_TRACKING_URI, else sqlite at repo root
     experiment_name: str = "satavoid"
+    # a stage checks the tracking store before it changes anything and gives up after this
+    # long (also the MLflow client's HTTP request timeout), naming tracking.tracking_uri
+    timeout_s: PosFloat = 10.0
 
 
 class ReportConfig(_Model):
-    dpi: Annotated[int, Field(ge=150)] = 150
+    dpi: Annotated[Int, Field(ge=150)] = 150
     sample_episodes: PosInt = 3
 
 
 class Params(_Model):
+    # the folder relative paths in these params resolve against (Params.path): the folder of
+    # the params file they were loaded from, so a stage run from another folder still reads
+    # and writes the project's data; None (params from a dict): the working directory
+    _root: Path | None = PrivateAttr(default=None)
+
     seed: Seed = 20260101
     physics: PhysicsConfig = PhysicsConfig()
     tle: TleConfig = TleConfig()
@@ -423,14 +645,63 @@ class Params(_Model):
     @model_validator(mode="after")
     def _cross(self) -> Params:
         if self.env.relative_slots is not None and self.env.relative_slots > self.env.obs_debris:
-            raise ValueError(f"env.relative_slots ({self.env.relative_slots}) exceeds "
-                             f"env.obs_debris ({self.env.obs_debris})")
+            raise _KeyedError("env.relative_slots",
+                              f"env.relative_slots ({self.env.relative_slots}) exceeds "
+                              f"env.obs_debris ({self.env.obs_debris})")
         if self.scenario.max_debris > self.env.obs_debris:
-            raise ValueError(
+            raise _KeyedError(
+                "scenario.max_debris",
                 f"scenario.max_debris ({self.scenario.max_debris}) exceeds env.obs_debris "
                 f"({self.env.obs_debris}): the observation could not hold every debris"
             )
+        # a threat's closest approach falls inside control step k, k <= ttc_steps[1]
+        # (scenario generator): it must come before the episode ends, in every episode kind
+        ttc_hi = self.scenario.collision.ttc_steps[1]
+        why = ("a threat's closest approach falls inside control step k, k up to "
+               f"scenario.collision.ttc_steps[1] = {ttc_hi}")
+        if ttc_hi >= self.env.max_steps:
+            raise _KeyedError(
+                "scenario.collision.ttc_steps",
+                f"{why}, which must be below env.max_steps ({self.env.max_steps}): the "
+                "encounter would fall at or past the end of the episode")
+        for algo in ("ppo", "dqn"):
+            n = getattr(self.training, algo).max_episode_steps
+            if n is not None and ttc_hi >= n:
+                raise _KeyedError(
+                    "scenario.collision.ttc_steps",
+                    f"{why}, which must be below training.{algo}.max_episode_steps ({n}): "
+                    f"{algo} training episodes would end before the encounter, so training "
+                    "would never see one")
+        ev = self.evaluation.episodes
+        if ev is not None and ev > self.scenario.eval.episodes:
+            raise _KeyedError(
+                "evaluation.episodes",
+                f"evaluation.episodes ({ev}) exceeds the eval split, scenario.eval.episodes "
+                f"({self.scenario.eval.episodes}): evaluation would silently run fewer")
         return self
+
+    @property
+    def root(self) -> Path:
+        """The folder relative paths resolve against (see `path`)."""
+        return self._root if self._root is not None else Path.cwd()
+
+    def with_root(self, root: str | Path | None) -> Params:
+        """A copy whose relative paths resolve against `root`."""
+        out = self.model_copy()
+        out._root = None if root is None else Path(root).resolve()
+        return out
+
+    def path(self, p: str | Path) -> Path:
+        """`p` (a path from these params) as an absolute path: relative paths are taken
+        from the params file's folder, the project root, not the working directory."""
+        p = Path(p)
+        return p if p.is_absolute() else self.root / p
+
+    def ephemeris(self) -> str:
+        """physics.ephemeris as `satavoid.astro.ephemeris` takes it: 'builtin', or the
+        kernel file's absolute path (a relative one is taken from `root`, as at load)."""
+        value = self.physics.ephemeris
+        return value if value == "builtin" else str(self.path(value).resolve())
 
     def training_episode_steps(self, algo: Literal["ppo", "dqn"]) -> int:
         """Length of `algo`'s training episodes: training.<algo>.max_episode_steps, capped
@@ -476,21 +747,92 @@ class Params(_Model):
 def _format_error(err: ValidationError, source: str) -> str:
     lines = [f"invalid parameters in {source}:"]
     for e in err.errors():
-        key = ".".join(str(p) for p in e["loc"]) or "<root>"
+        key = ".".join(str(p) for p in e["loc"])
         msg = e["msg"]
+        got = f" (got {e.get('input')!r})"
+        cause = (e.get("ctx") or {}).get("error")
         if e["type"] == "extra_forbidden":
             msg = "unknown key (not part of the schema; check the spelling)"
-        lines.append(f"  {key}: {msg} (got {e.get('input')!r})"[:400])
+        elif e["type"] == "value_error" and cause is not None:
+            msg = str(cause)
+            if isinstance(cause, _KeyedError):
+                key = f"{key}.{cause.key}" if key else cause.key
+            if isinstance(e.get("input"), dict) or repr(e.get("input")) in msg:
+                got = ""  # a model validator's (the input is the model), or said already
+        lines.append(f"  {key or '<root>'}: {msg}{got}"[:600])
     return "\n".join(lines)
 
 
-def parse_params(data: dict[str, Any] | None, source: str = "<dict>") -> Params:
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(f"{source}: top level must be a mapping, got {type(data).__name__}")
+def _yaml_problem(err: yaml.YAMLError, path: Path) -> str:
+    if isinstance(err, yaml.MarkedYAMLError) and err.problem_mark is not None:
+        mark = err.problem_mark
+        what = err.problem or "invalid YAML"
+        if err.context:
+            what += f" ({err.context})"
+        return (f"{path}:{mark.line + 1}:{mark.column + 1}: YAML syntax error at line "
+                f"{mark.line + 1}, column {mark.column + 1}: {what}")
+    return f"{path}: YAML syntax error: {err}"
+
+
+def _check_unique_keys(root: yaml.Node, path: Path) -> None:
+    """ConfigError on a mapping key given twice (YAML loaders keep the last silently)."""
+    seen: set[int] = set()
+
+    def walk(node: yaml.Node, prefix: str) -> None:
+        if id(node) in seen:  # an alias of a node already checked
+            return
+        seen.add(id(node))
+        if isinstance(node, yaml.MappingNode):
+            first: dict[tuple[str, str], int] = {}
+            for key_node, value_node in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base` may override
+                    walk(value_node, prefix)
+                    continue
+                name = key_node.value if isinstance(key_node, yaml.ScalarNode) else "?"
+                line = key_node.start_mark.line + 1
+                dotted = f"{prefix}.{name}" if prefix else str(name)
+                if isinstance(key_node, yaml.ScalarNode):
+                    ident = (key_node.tag, key_node.value)
+                    if ident in first:
+                        raise ConfigError(
+                            f"{path}:{line}: duplicate key {name!r} ({dotted}), first given at "
+                            f"line {first[ident]}: YAML would silently keep only the last one")
+                    first[ident] = line
+                walk(value_node, dotted)
+        elif isinstance(node, yaml.SequenceNode):
+            for i, item in enumerate(node.value):
+                walk(item, f"{prefix}.{i}" if prefix else str(i))
+
+    walk(root, "")
+
+
+def read_yaml(path: str | Path) -> Any:
+    """The YAML document in `path` (safe loader, None when empty). A syntax error or a
+    repeated mapping key is a ConfigError naming the file and the line."""
+    p = Path(path)
+    text = p.read_text()
     try:
-        return Params.model_validate(data)
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        if node is not None:
+            _check_unique_keys(node, p)
+        return yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ConfigError(_yaml_problem(err, p)) from None
+
+
+def parse_params(data: dict[str, Any] | None, source: str = "<dict>",
+                 root: str | Path | None = None) -> Params:
+    """Validate `data` (the params file's mapping). `root`: the folder relative paths are
+    checked against (physics.ephemeris); None: the working directory."""
+    if data is None:
+        raise ConfigError(f"{source}: the parameters are empty (an empty or comment-only "
+                          "params file); write them out (see the repo's params.yaml)")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: top level must be a mapping of keys to values, got "
+                          f"{type(data).__name__}")
+    context = {"root": Path(root).resolve() if root is not None else None}
+    try:
+        return Params.model_validate(data, context=context)
     except ValidationError as err:
         raise ConfigError(_format_error(err, source)) from None
 
@@ -502,6 +844,9 @@ def load_params(path: str | Path | None = None) -> Params:
         p = DEFAULT_PARAMS
     if not p.exists():
         raise ConfigError(f"params file not found: {p}")
-    with p.open() as fh:
-        data = yaml.safe_load(fh)
-    return parse_params(data, str(p))
+    data = read_yaml(p)
+    if data is None:
+        raise ConfigError(f"{p}: the params file is empty (or only comments); write the "
+                          "parameters out (see the repo's params.yaml)")
+    root = p.resolve().parent
+    return parse_params(data, str(p), root=root).with_root(root)

@@ -133,6 +133,7 @@ class BatchedCore:
         self.method = D.METHODS[ph.integrator]
         self.fm = D.force_model_from(ph)
         self.grid_s = ph.ephemeris_grid_s
+        self.ephemeris = params.ephemeris()  # 'builtin' or the kernel's absolute path
         self.duration_s = params.env.max_steps * self.ctrl_s + self.ctrl_s
         self.K = int(math.ceil(self.duration_s / self.grid_s)) + 2
         self.coef = getattr(params.reward, reward_set)
@@ -162,7 +163,6 @@ class BatchedCore:
         slots = np.atleast_1d(np.asarray(slots, dtype=np.int64))
         if len(slots) != len(blueprints):
             raise ValueError("one blueprint per slot")
-        ph = self.params.physics
         for s, bp in zip(slots, blueprints):
             if not isinstance(bp, Blueprint):
                 raise BlueprintError(f"expected a Blueprint, got {type(bp).__name__}")
@@ -182,7 +182,7 @@ class BatchedCore:
             self.mask[s] = False
             self.mask[s, :n] = True
             self.tables[s] = ephemeris_table(bp.epoch_utc, self.duration_s, self.grid_s,
-                                             ph.ephemeris)
+                                             self.ephemeris)
             self.r_eff[s] = bp.r_eff_m
             self.mass[s] = bp.agent_mass_kg
             self.fuel[s] = bp.agent_fuel_kg

@@ -187,7 +187,7 @@ def episode_table(params: Params, bp: Blueprint) -> np.ndarray:
     """The Sun/Moon table a BatchedCore builds for this blueprint (same call, same cache)."""
     ph = params.physics
     duration = params.env.max_steps * ph.control_interval_s + ph.control_interval_s
-    return ephemeris_table(bp.epoch_utc, duration, ph.ephemeris_grid_s, ph.ephemeris)
+    return ephemeris_table(bp.epoch_utc, duration, ph.ephemeris_grid_s, params.ephemeris())
 
 
 def threat_rows(params: Params, blueprints: list[Blueprint]):

@@ -152,7 +152,7 @@ class ScenarioGenerator:
             epoch = base + timedelta(seconds=int(rng.uniform(0, sc.epoch_spread_days * 86400.0)))
         epoch_isot = epoch.strftime("%Y-%m-%dT%H:%M:%S")
         table = ephemeris_table(epoch_isot, episode_duration_s(p) + ctrl_s,
-                                p.physics.ephemeris_grid_s, p.physics.ephemeris)
+                                p.physics.ephemeris_grid_s, p.ephemeris())
         radius = stage.debris_radius_m if stage.debris_radius_m is not None else sc.debris_radius_m
         prob = (stage.collision_probability if stage.collision_probability is not None
                 else sc.collision.probability)
