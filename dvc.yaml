@@ -18,6 +18,7 @@ stages:
     cmd: python pipeline/build_blueprints.py
     deps:
       - pipeline/build_blueprints.py
+      - src/satavoid/config.py  # the manifest's params hash covers the code's defaults
       - src/satavoid/scenario
       - src/satavoid/astro
       - src/satavoid/env/core.py

@@ -12,7 +12,7 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     params = load_params(args.params)
-    man = build_all(params, args.out or params.scenario.out_dir)
+    man = build_all(params, params.path(args.out or params.scenario.out_dir))
     for split, s in man["splits"].items():
         print(f"{split}: {s['episodes']} episodes ({s['collision_course']} on a collision "
               f"course), sha256 {s['sha256'][:12]}")
