@@ -1,6 +1,7 @@
 """DVC stage fetch_tle: CelesTrak TLE groups -> data/raw/tle (see satavoid.astro.celestrak).
 
-Run from the repo root: ``python pipeline/fetch_tle.py [--params PATH] [--out DIR]``.
+Relative paths in params resolve against the params file's folder (the repo root), from any
+working directory: ``python pipeline/fetch_tle.py [--params PATH] [--out DIR]``.
 """
 
 from __future__ import annotations
@@ -12,8 +13,6 @@ from pathlib import Path
 from satavoid.astro.celestrak import fetch_tle_groups
 from satavoid.config import load_params
 
-ROOT = Path(__file__).resolve().parents[1]
-
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -23,8 +22,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
 
     params = load_params(args.params)
-    out = args.out if args.out is not None else ROOT / params.tle.out_dir
-    manifest = fetch_tle_groups(params.tle, out)
+    out = params.path(args.out if args.out is not None else params.tle.out_dir)
+    manifest = fetch_tle_groups(params.tle, out, root=params.root)
 
     print(f"fetch_tle: wrote {out}")
     print(f"  {'group':<22} {'source':<10} {'records':>8} {'rejected':>8}  retrieved_utc")

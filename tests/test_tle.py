@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import astropy.units as u
@@ -16,8 +16,11 @@ import satavoid.config
 from satavoid.astro.celestrak import synthetic_tle
 from satavoid.astro.tle import (
     TleError,
+    deduplicate,
+    epoch_window,
     format_tle,
     geo_mask,
+    median_epoch,
     parse_tle,
     propagate_gcrs,
     propagate_teme,
@@ -47,6 +50,13 @@ def _synthetic_text(group: str = "geo", count: int = 3, seed: int = 1) -> str:
 
 def _fix_checksum(line: str) -> str:
     return line[:68] + str(tle_checksum(line))
+
+
+def _with_epoch(line1: str, when: datetime) -> str:
+    """line1 with its epoch field (columns 19-32) set to `when`, checksum fixed."""
+    start = datetime(when.year, 1, 1, tzinfo=UTC)
+    doy = 1.0 + (when - start).total_seconds() / 86400.0
+    return _fix_checksum(line1[:18] + f"{when.year % 100:02d}{doy:012.8f}" + line1[32:])
 
 
 def _write(tmp_path: Path, lines: list[str], name: str = "x.tle") -> Path:
@@ -275,3 +285,180 @@ def test_teme_to_gcrs_matches_astropy_to_mm():
     r1, v1 = teme_to_gcrs(r_teme[:, 0], v_teme[:, 0], t[0])
     np.testing.assert_allclose(r1, r_g[:, 0], rtol=0, atol=1e-6)
     np.testing.assert_allclose(v1, v_g[:, 0], rtol=0, atol=1e-9)
+
+
+# --------------------------------------------------------------------------- name lines
+@pytest.mark.parametrize(
+    "garbage",
+    [
+        "  16409-2 0  9999",  # a fragment of a wrapped element line: no letter
+        "<html><body>502 Bad Gateway</body></html>",  # markup characters
+        "\x00\x17\x9c binary \x07",  # control characters
+        "caf\u00e9 \ufffd\ufffd",  # non-ASCII (e.g. undecodable bytes)
+        "100900U 64063C   24338.59194237  .00001595  00000+0  16409-2 0  9999",  # lost space
+        "THIS LINE IS MUCH TOO LONG FOR A NAME",  # 37 > 24 characters
+        "0 ",  # "0 " prefix with nothing after it
+    ],
+)
+def test_garbage_line_is_not_taken_as_the_name_of_a_two_line_set(garbage):
+    lines = _synthetic_text(count=3).splitlines()
+    text = "\n".join(lines[:3] + [garbage] + lines[4:6] + lines[6:9])
+    res = parse_tle(text, "g")
+    assert [r.norad_id for r in res.records] == [80000, 80001, 80002]
+    two = res.records[1]
+    assert two.name == "80001" and two.line0 is None  # a bare 2-line set, no name
+    assert two.line_number == 5
+    assert [r.name for r in (res.records[0], res.records[2])] == [
+        "SYNTH GEO 0001",
+        "SYNTH GEO 0003",
+    ]
+    assert len(res.rejected) == 1
+    rej = res.rejected[0]
+    assert rej.line == 4 and "not a name line" in rej.reason
+
+
+@pytest.mark.parametrize(
+    "name_line,name",
+    [
+        ("2021-091B               ", "2021-091B"),  # digits first, as CelesTrak has
+        ("CELESTIS-02 & TAURUS R/B", "CELESTIS-02 & TAURUS R/B"),  # 24 characters
+        ("0 ISS (ZARYA)", "ISS (ZARYA)"),  # 3LE "0 " prefix
+        ("0 CELESTIS-02 & TAURUS R/B", "CELESTIS-02 & TAURUS R/B"),  # 24 after the prefix
+        ("Tiangong [+]", "Tiangong [+]"),  # lower case and brackets
+    ],
+)
+def test_valid_name_lines_are_kept(name_line, name):
+    _, l1, l2 = _synthetic_text(count=1).splitlines()
+    res = parse_tle("\n".join([name_line, l1, l2]))
+    assert res.rejected == []
+    assert res.records[0].name == name and res.records[0].line0 == name_line
+
+
+@needs_snapshot
+def test_snapshot_names_all_pass_the_name_rule():
+    for path in sorted(SNAPSHOT.glob("*.tle")):
+        res = read_tle(path)
+        assert res.rejected == [], path
+        assert all(r.line0 is not None for r in res.records), path
+
+
+# --------------------------------------------------------------------------- epochs
+def test_epoch_window_rejects_far_epochs_with_reasons():
+    lines = _synthetic_text(count=4).splitlines()  # epochs within 2 days before EPOCH
+    lines[4] = _with_epoch(lines[4], datetime(2055, 6, 1, tzinfo=UTC))
+    lines[10] = _with_epoch(lines[10], datetime(1999, 3, 1, tzinfo=UTC))
+    res = parse_tle("\n".join(lines), "g")
+    assert len(res.records) == 4  # the parser itself does not judge epochs
+    ref = EPOCH + timedelta(hours=6)
+    kept, rejected = epoch_window(
+        res.records, ref, max_age_days=30.0, max_ahead_days=10.0, group="g", what="download time"
+    )
+    assert [r.norad_id for r in kept] == [80000, 80002]
+    assert [(r.group, r.line) for r in rejected] == [("g", 5), ("g", 11)]
+    assert "2055-06-01" in rejected[0].reason and "max_epoch_ahead_days" in rejected[0].reason
+    assert "after the download time" in rejected[0].reason
+    assert "1999-03-01" in rejected[1].reason and "max_epoch_age_days" in rejected[1].reason
+    # the bounds are inclusive and in days
+    k, r = epoch_window(
+        res.records[:1], EPOCH + timedelta(days=2), max_age_days=2.0, max_ahead_days=0.0
+    )
+    assert len(k) == 1 and r == []
+    k, r = epoch_window(
+        res.records[:1], EPOCH + timedelta(days=2, seconds=1), max_age_days=2.0, max_ahead_days=0.0
+    )
+    assert k == [] and len(r) == 1
+    k, r = epoch_window(
+        res.records[:1], EPOCH - timedelta(hours=1), max_age_days=1.0, max_ahead_days=1.0 / 48.0
+    )
+    assert k == [] and "ahead" in r[0].reason
+
+
+def test_median_epoch_ignores_a_single_outlier():
+    lines = _synthetic_text(count=5).splitlines()
+    lines[4] = _with_epoch(lines[4], datetime(2055, 6, 1, tzinfo=UTC))
+    recs = parse_tle("\n".join(lines)).records
+    med = median_epoch(recs)
+    assert abs((med - EPOCH).total_seconds()) < 2 * 86400
+    assert med in [r.epoch for r in recs]  # a record's epoch (lower median), not an average
+    with pytest.raises(ValueError, match="no record"):
+        median_epoch([])
+
+
+def test_deduplicate_keeps_the_newest_epoch():
+    lines = _synthetic_text(count=3).splitlines()
+    a = lines[3:6]  # 80001
+    older = [a[0], _with_epoch(a[1], EPOCH - timedelta(days=5)), a[2]]
+    newer = [a[0], _with_epoch(a[1], EPOCH + timedelta(hours=1)), a[2]]
+    text = "\n".join(older + lines[:3] + newer + a + lines[6:9])
+    res = parse_tle(text, "g")
+    assert [r.norad_id for r in res.records] == [80001, 80000, 80001, 80001, 80002]
+    kept, dropped = deduplicate(res.records, group="g")
+    assert [r.norad_id for r in kept] == [80000, 80001, 80002]
+    assert kept[1].line_number == 7 and kept[1].epoch == res.records[2].epoch  # the newest
+    assert [(d.norad_id, d.line, d.kept_line) for d in dropped] == [(80001, 1, 7), (80001, 10, 7)]
+    assert dropped[0].epoch == res.records[0].epoch
+    entry = dropped[0].to_dict()
+    assert entry["norad_id"] == 80001 and entry["line"] == 1 and entry["kept_line"] == 7
+    assert entry["line1"] == older[1]
+    datetime.fromisoformat(entry["epoch_utc"])
+    # the same record object listed twice is kept once
+    kept, dropped = deduplicate(res.records[1:2] * 2)
+    assert len(kept) == 1 and len(dropped) == 1
+    # equal epochs: the first one in the file is kept
+    kept, dropped = deduplicate(parse_tle("\n".join(a + a)).records)
+    assert len(kept) == 1 and kept[0].line_number == 1 and dropped[0].line == 4
+
+
+@needs_snapshot
+def test_snapshot_epoch_spread_fits_the_default_window():
+    # Measured on celestrak-2024-12-03: at most 28.3 days before a file's median epoch
+    # (debris groups) and at most 15.0 days after it (TESS in active.tle).
+    from satavoid.config import TleConfig
+
+    cfg = TleConfig()
+    for path in sorted(SNAPSHOT.glob("*.tle")):
+        recs = read_tle(path).records
+        kept, rejected = epoch_window(
+            recs,
+            median_epoch(recs),
+            max_age_days=cfg.max_epoch_age_days,
+            max_ahead_days=cfg.max_epoch_ahead_days,
+        )
+        assert rejected == [] and len(kept) == len(recs), path
+        assert deduplicate(recs)[1] == [], path
+    # a tighter window does cut the real outlier
+    recs = read_tle(SNAPSHOT / "active.tle").records
+    _, rejected = epoch_window(recs, median_epoch(recs), max_age_days=60.0, max_ahead_days=10.0)
+    tess = next(r for r in recs if r.norad_id == 43435)
+    assert [r.line for r in rejected] == [tess.line_number + 1]
+
+
+# --------------------------------------------------------------------------- GeoCatalog
+def test_geo_catalog_reference_epoch_ignores_a_far_future_record(tmp_path):
+    from satavoid.scenario.tle_source import GeoCatalog, load_geo_catalog
+    from tests.conftest import make_params
+
+    lines = _synthetic_text("geo", 40, seed=3).splitlines()
+    good = parse_tle("\n".join(lines)).records
+    lines[4] = _with_epoch(lines[4], datetime(2055, 6, 1, tzinfo=UTC))
+    recs = parse_tle("\n".join(lines)).records
+    p = make_params()
+    cat = GeoCatalog(recs, p.scenario.background_range_m)
+    assert cat.reference_epoch == max(r.epoch for r in good).replace(tzinfo=None)
+    assert cat.reference_epoch.year == 2024
+    assert 80001 not in cat.norad and len(cat.records) == 39
+    ep = cat.epoch(np.random.default_rng(0))
+    assert EPOCH.replace(tzinfo=None) <= ep < EPOCH.replace(tzinfo=None) + timedelta(days=1)
+    # valid catalogs are unchanged: the reference is the newest epoch
+    ok = GeoCatalog(good, p.scenario.background_range_m)
+    assert len(ok.records) == 40 and ok.reference_epoch == EPOCH.replace(tzinfo=None)
+    # a duplicated object is kept once
+    dup = GeoCatalog(good + good[:3], p.scenario.background_range_m)
+    assert len(dup.records) == 40 and len(set(dup.norad)) == 40
+
+    # load_geo_catalog resolves tle.out_dir against the params' root, not the cwd
+    tle_dir = tmp_path / "data" / "raw" / "tle"
+    tle_dir.mkdir(parents=True)
+    (tle_dir / "geo.tle").write_text("\n".join(lines) + "\n")
+    loaded = load_geo_catalog(p.with_root(tmp_path))
+    assert loaded.reference_epoch == cat.reference_epoch and len(loaded.records) == 39

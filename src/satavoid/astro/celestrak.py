@@ -10,10 +10,11 @@ For every group in ``tle.groups`` one source is used, in this order:
    User-Agent, a timeout, and retries with exponential back-off
    (``backoff_s * 2**attempt``) on connection errors, timeouts, HTTP 429 and 5xx. A DNS
    failure is not retried, and once the network is found unreachable the remaining
-   groups skip it. Other HTTP errors and a body without any valid TLE fall back for
-   that group only.
+   groups skip it. Other HTTP errors, a body without any valid TLE, or one with no
+   element set in the epoch window fall back for that group only.
 3. ``snapshot``: the file ``tle.snapshot_files[group]`` in ``tle.snapshot_dir``
-   (relative to the repo root). For group ``geo`` the file (the snapshot's
+   (a relative one is taken from ``fetch_tle_groups(root=...)``, default the repo
+   root). For group ``geo`` the file (the snapshot's
    ``active.tle``: all active satellites) is cut to the GEO regime with
    :func:`satavoid.astro.tle.geo_mask` and the ``tle.geo_*`` bounds.
 4. ``synthetic``: a seeded catalog in the same 3-line format with valid checksums:
@@ -21,13 +22,37 @@ For every group in ``tle.groups`` one source is used, in this order:
    for a given seed, counts and epoch.
 
 Sources 1-2 are skipped when ``tle.offline`` is true. Cache and live data only are
-wall-clock dependent: for snapshot and synthetic sources ``retrieved_utc`` is the epoch
-of the newest element set in the file, so offline runs are byte-reproducible.
+wall-clock dependent: ``retrieved_utc`` is the download time for live data (kept by the
+cache, whose file is re-checked against it), the snapshot's date for a snapshot (the
+median epoch of its file, e.g. of the whole ``active.tle`` for ``geo``: a few wrong
+epochs cannot move it) and ``tle.synthetic_epoch_utc`` for the synthetic catalog, so
+offline runs are byte-reproducible.
+
+Every source's records then pass two catalogue checks (:mod:`satavoid.astro.tle`):
+
+- epoch window: an element set whose epoch is more than ``tle.max_epoch_age_days``
+  before or ``tle.max_epoch_ahead_days`` after ``retrieved_utc`` is rejected (it goes
+  into ``rejected`` with the reason), so one element set dated 2055 cannot move the
+  catalogue's date. A source left with no record in the window falls back;
+- de-duplication: one element set per catalog number, the newest epoch (applied after
+  the window, so a far-future copy cannot displace a valid one); each dropped one is
+  listed in ``duplicates`` (norad_id, epoch_utc, line, line1, kept_line).
+
+Line numbers refer to the source text (the download, or the snapshot file). The group
+file is the source bytes unchanged when neither check removed anything (a live download
+is stored as fetched), else the kept records re-written by
+:func:`satavoid.astro.tle.format_tle`; ``records`` always equals what the file parses
+to. For the snapshot's ``geo`` group, both checks run on the whole file before the
+GEO-regime cut.
 
 Every file is written atomically (temporary file in the same folder, then
 ``os.replace``) and ``manifest.json`` records, per group: source, url, retrieved_utc,
-sha256, records and rejected records (line, reason). Network trouble never raises;
-the source used for each group is logged and printed.
+sha256, records, rejected records (line, reason), duplicates and ``fallback_reason``:
+null for celestrak and cache, otherwise why each better source was not used, e.g.
+``"celestrak: tle.offline is true; snapshot: file x/active.tle not found"`` (DNS
+failure, HTTP status, timeout, no usable TLE in the response, offline flag, snapshot
+file missing or unusable). Network trouble never raises; the source used for each group
+is logged and printed.
 """
 
 from __future__ import annotations
@@ -36,6 +61,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import socket
 import tempfile
 import time
@@ -50,10 +76,16 @@ import numpy as np
 import requests
 
 from satavoid.astro.tle import (
+    Duplicate,
+    Rejection,
     TleError,
     TleParseResult,
+    TleRecord,
+    deduplicate,
+    epoch_window,
     format_tle,
     geo_mask,
+    median_epoch,
     parse_tle,
     tle_checksum,
 )
@@ -93,6 +125,8 @@ class GroupResult:
     records: int
     rejected: list[dict[str, Any]]
     path: Path
+    duplicates: list[dict[str, Any]]
+    fallback_reason: str | None  # None for celestrak / cache
 
     def manifest_entry(self) -> dict[str, Any]:
         return {
@@ -102,7 +136,50 @@ class GroupResult:
             "sha256": self.sha256,
             "records": self.records,
             "rejected": self.rejected,
+            "duplicates": self.duplicates,
+            "fallback_reason": self.fallback_reason,
         }
+
+
+@dataclass(frozen=True)
+class Screened:
+    """A source's records after the epoch window and de-duplication."""
+
+    data: bytes  # the bytes to write: the source unchanged, or the kept records re-written
+    records: list[TleRecord]
+    rejected: list[Rejection]  # malformed (parser) and out-of-window, by line
+    duplicates: list[Duplicate]
+    changed: bool  # the window or de-duplication removed something
+
+
+def screen(
+    cfg: TleConfig, parsed: TleParseResult, data: bytes, reference: datetime, what: str
+) -> Screened:
+    """Apply the tle.max_epoch_* window around `reference`, then keep one element set per
+    catalog number (the newest). Raises TleError if no record is left in the window."""
+    kept, outside = epoch_window(
+        parsed.records,
+        reference,
+        max_age_days=cfg.max_epoch_age_days,
+        max_ahead_days=cfg.max_epoch_ahead_days,
+        group=parsed.group,
+        what=what,
+        age_key="tle.max_epoch_age_days",
+        ahead_key="tle.max_epoch_ahead_days",
+    )
+    rejected = sorted(parsed.rejected + outside, key=lambda r: r.line)
+    if not kept:
+        raise TleError(
+            f"all {len(parsed.records)} valid element set(s) are outside the epoch window "
+            f"({cfg.max_epoch_age_days:g} days before to {cfg.max_epoch_ahead_days:g} days "
+            f"after the {what} {iso_utc(reference)}: tle.max_epoch_age_days, "
+            f"tle.max_epoch_ahead_days); first: {outside[0]}",
+            rejected,
+        )
+    kept, dups = deduplicate(kept, parsed.group)
+    changed = bool(outside or dups)
+    out = format_tle(kept).encode("ascii") if changed else data
+    return Screened(out, kept, rejected, dups, changed)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -114,8 +191,21 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def as_utc(dt: datetime) -> datetime:
+    """Aware UTC datetime; a naive one is taken as UTC (not as local time)."""
+    return dt.astimezone(UTC) if dt.tzinfo is not None else dt.replace(tzinfo=UTC)
+
+
 def iso_utc(dt: datetime) -> str:
-    return dt.astimezone(UTC).replace(microsecond=0).isoformat()
+    return as_utc(dt).replace(microsecond=0).isoformat()
+
+
+def _reason(exc: BaseException | str, limit: int = 400) -> str:
+    """An exception message fit for the manifest: one line, no object addresses (they
+    change every run and would break byte-reproducible manifests), bounded length."""
+    text = " ".join(str(exc).split())
+    text = re.sub(r" (object )?at 0x[0-9a-fA-F]+", "", text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def atomic_write(path: Path, data: bytes) -> None:
@@ -373,48 +463,78 @@ def _fresh_cache(
 
 
 # --------------------------------------------------------------------------- main entry
-def _snapshot(
-    cfg: TleConfig, group: str, root: Path
-) -> tuple[bytes, TleParseResult, str, str | None] | None:
-    """(bytes to write, parse result, url label, note) from the snapshot, or None."""
+@dataclass(frozen=True)
+class _Source:
+    screened: Screened  # .data: the bytes to write
+    url: str
+    retrieved_utc: str
+    note: str | None = None
+
+
+def _snapshot(cfg: TleConfig, group: str, root: Path) -> _Source | str:
+    """The group from the snapshot, or why the snapshot cannot provide it."""
     if not cfg.snapshot_dir:
-        log.info("%s: no tle.snapshot_dir configured", group)
-        return None
+        return "no tle.snapshot_dir configured"
     fname = cfg.snapshot_files.get(group)
     if fname is None:
-        log.info("%s: no snapshot file mapped in tle.snapshot_files", group)
-        return None
+        return f"no file mapped for {group} in tle.snapshot_files"
     sdir = Path(cfg.snapshot_dir)
     path = sdir / fname if sdir.is_absolute() else Path(root) / sdir / fname
     label = (sdir / fname).as_posix()
     if not path.is_file():
         log.info("%s: snapshot file %s not found", group, path)
-        return None
-    raw = path.read_bytes()
+        return f"file {label} not found"
     try:
-        parsed = parse_tle(raw, group, source=str(path))
+        raw = path.read_bytes()
+    except OSError as exc:
+        return f"cannot read {label}: {_reason(exc)}"
+    try:
+        parsed = parse_tle(raw, group, source=label)
+        # the snapshot's date: the median epoch of the whole file (robust to outliers)
+        reference = median_epoch(parsed.records)
+        scr = screen(cfg, parsed, raw, reference, "snapshot date")
     except TleError as exc:
-        _report(f"{group}: snapshot {label} unusable: {exc}", logging.WARNING)
-        return None
+        return f"{label} unusable: {_reason(exc)}"
+    retrieved = iso_utc(reference)
     if group != "geo":
-        return raw, parsed, label, None
+        return _Source(scr, label, retrieved)
     mask = geo_mask(
-        parsed.records,
+        scr.records,
         mean_motion_rev_per_day=cfg.geo_mean_motion_rev_per_day,
         max_eccentricity=cfg.geo_max_eccentricity,
         max_inclination_deg=cfg.geo_max_inclination_deg,
     )
-    kept = [r for r, keep in zip(parsed.records, mask) if keep]
+    kept = [r for r, keep in zip(scr.records, mask) if keep]
     if not kept:
-        _report(f"{group}: snapshot {label} holds no GEO-regime object", logging.WARNING)
-        return None
+        return f"{label} holds no GEO-regime object"
     lo, hi = cfg.geo_mean_motion_rev_per_day
     note = (
-        f"GEO regime cut of {len(parsed.records)} records: mean motion {lo}..{hi} rev/day, "
+        f"GEO regime cut of {len(scr.records)} records: mean motion {lo}..{hi} rev/day, "
         f"e < {cfg.geo_max_eccentricity}, i <= {cfg.geo_max_inclination_deg} deg"
     )
-    parsed = TleParseResult(group=group, records=kept, rejected=parsed.rejected)
-    return format_tle(kept).encode("ascii"), parsed, label, note
+    cut = Screened(format_tle(kept).encode("ascii"), kept, scr.rejected, scr.duplicates, True)
+    return _Source(cut, label, retrieved, note)
+
+
+def _from_cache(
+    cfg: TleConfig, group: str, entry: Any, url: str, path: Path, now: datetime
+) -> tuple[_Source, bool] | None:
+    """The cached live download (and whether it had to be re-screened), or None."""
+    cached = _fresh_cache(entry, url, path, now, cfg.min_refetch_interval_s)
+    if cached is None:
+        return None
+    data, retrieved = cached
+    try:
+        parsed = parse_tle(data, group, source=str(path))
+        scr = screen(cfg, parsed, data, datetime.fromisoformat(retrieved), "download time")
+    except (TleError, ValueError):
+        return None
+    if not scr.changed:
+        # the file was screened when it was downloaded: keep that download's lists
+        prev_rej, prev_dup = entry.get("rejected"), entry.get("duplicates")
+        if isinstance(prev_rej, list) and isinstance(prev_dup, list):
+            return _Source(scr, url, retrieved), False
+    return _Source(scr, url, retrieved), True
 
 
 def fetch_tle_groups(
@@ -428,14 +548,17 @@ def fetch_tle_groups(
 ) -> dict[str, Any]:
     """Fetch every group of cfg into out_dir (default root/cfg.out_dir); return the manifest.
 
-    Never raises on network trouble; see the module docstring for the source order.
+    ``root`` is the folder a relative ``tle.snapshot_dir`` (and the default out_dir) is
+    taken from. Never raises on network trouble; see the module docstring for the
+    source order and the checks.
     """
     root = Path(root)
     out = Path(out_dir) if out_dir is not None else root / cfg.out_dir
     out.mkdir(parents=True, exist_ok=True)
     clock = now or (lambda: datetime.now(UTC))
     previous = read_manifest(out)
-    network_ok = not cfg.offline
+    # why CelesTrak is not contacted (any more): None while it may be
+    network_down: str | None = "tle.offline is true" if cfg.offline else None
     if cfg.offline:
         _report("tle.offline is true: CelesTrak is not contacted")
     sess = session
@@ -446,25 +569,25 @@ def fetch_tle_groups(
         url = group_url(cfg.base_url, group)
         path = out / f"{group}.tle"
         result: GroupResult | None = None
+        net_reason: str | None = network_down  # why celestrak was not used for this group
 
         if not cfg.offline:
-            cached = _fresh_cache(
-                previous.get(group), url, path, clock(), cfg.min_refetch_interval_s
-            )
-            if cached is not None:
-                data, retrieved = cached
-                try:
-                    parsed = parse_tle(data, group, source=str(path))
-                except TleError:
-                    parsed = None
-                if parsed is not None:
-                    result = _result(group, "cache", url, retrieved, data, parsed, path)
-                    _report(
-                        f"{group}: cache ({result.records} records, retrieved {retrieved}, "
-                        f"less than {cfg.min_refetch_interval_s:.0f} s ago; not re-downloaded)"
-                    )
+            hit = _from_cache(cfg, group, previous.get(group), url, path, clock())
+            if hit is not None:
+                src, rescreened = hit
+                if rescreened:
+                    atomic_write(path, src.screened.data)
+                    rej = [r.to_dict() for r in src.screened.rejected]
+                    dup = [d.to_dict() for d in src.screened.duplicates]
+                else:
+                    rej, dup = previous[group]["rejected"], previous[group]["duplicates"]
+                result = _result(group, "cache", src, path, None, rejected=rej, duplicates=dup)
+                _report(
+                    f"{group}: cache ({result.records} records, retrieved {src.retrieved_utc}, "
+                    f"less than {cfg.min_refetch_interval_s:.0f} s ago; not re-downloaded)"
+                )
 
-        if result is None and network_ok:
+        if result is None and network_down is None:
             if sess is None:
                 sess = make_session(cfg)
             try:
@@ -476,41 +599,53 @@ def fetch_tle_groups(
                     backoff_s=cfg.backoff_s,
                     sleep=sleep,
                 )
-                retrieved = iso_utc(clock())
+                when = clock()
                 parsed = parse_tle(data, group, source=url)
+                scr = screen(cfg, parsed, data, when, "download time")
             except NetworkUnavailable as exc:
-                network_ok = False
+                network_down = (
+                    f"network unavailable, not tried (found unreachable while fetching "
+                    f"{group}: {_reason(exc)})"
+                )
+                net_reason = f"network unavailable: {_reason(exc)}"
                 _report(
                     f"{group}: network unavailable ({exc}); offline from here on", logging.WARNING
                 )
             except FetchError as exc:
+                net_reason = f"download failed: {_reason(exc)}"
                 _report(f"{group}: download failed ({exc})", logging.WARNING)
             except TleError as exc:
+                net_reason = f"no usable TLE in the response: {_reason(exc)}"
                 _report(f"{group}: CelesTrak returned no usable TLE ({exc})", logging.WARNING)
             else:
-                atomic_write(path, data)
-                result = _result(group, "celestrak", url, retrieved, data, parsed, path)
+                atomic_write(path, scr.data)
+                src = _Source(scr, url, iso_utc(when))
+                result = _result(group, "celestrak", src, path, None)
                 _report(
                     f"{group}: celestrak ({result.records} records, "
-                    f"{len(result.rejected)} rejected) <- {url}"
+                    f"{len(result.rejected)} rejected, {len(result.duplicates)} duplicates) "
+                    f"<- {url}"
                 )
+        why = f"celestrak: {net_reason}"
 
         if result is None:
             snap = _snapshot(cfg, group, root)
-            if snap is not None:
-                data, parsed, label, note = snap
-                retrieved = iso_utc(parsed.newest_epoch)
-                atomic_write(path, data)
-                result = _result(group, "snapshot", label, retrieved, data, parsed, path)
-                extra = f"; {note}" if note else ""
+            if isinstance(snap, str):
+                why += f"; snapshot: {snap}"
+                _report(f"{group}: no snapshot ({snap})")
+            else:
+                atomic_write(path, snap.screened.data)
+                result = _result(group, "snapshot", snap, path, why)
+                extra = f"; {snap.note}" if snap.note else ""
                 _report(
                     f"{group}: snapshot ({result.records} records, "
-                    f"{len(result.rejected)} rejected) <- {label}{extra}"
+                    f"{len(result.rejected)} rejected, {len(result.duplicates)} duplicates) "
+                    f"<- {snap.url}{extra} [{why}]"
                 )
 
         if result is None:
             count = cfg.synthetic_geo_count if group == "geo" else cfg.synthetic_debris_count
-            epoch = datetime.fromisoformat(cfg.synthetic_epoch_utc)
+            epoch = as_utc(datetime.fromisoformat(cfg.synthetic_epoch_utc))
             data = synthetic_tle(
                 group,
                 count,
@@ -520,17 +655,16 @@ def fetch_tle_groups(
                 launch_number=gi + 1,
             )
             parsed = parse_tle(data, group, source="synthetic")
+            scr = screen(cfg, parsed, data, epoch, "synthetic epoch")
             label = f"synthetic:{group}?seed={cfg.synthetic_seed}&count={count}"
-            retrieved = iso_utc(parsed.newest_epoch)
-            atomic_write(path, data)
-            result = _result(group, "synthetic", label, retrieved, data, parsed, path)
+            atomic_write(path, scr.data)
+            synth = _Source(scr, label, iso_utc(epoch))
+            result = _result(group, "synthetic", synth, path, why)
+            synth_next += count  # the next group's synthetic catalog numbers follow on
             _report(
-                f"{group}: synthetic ({result.records} records, seed {cfg.synthetic_seed}; "
-                "no network and no snapshot)",
+                f"{group}: synthetic ({result.records} records, seed {cfg.synthetic_seed}) [{why}]",
                 logging.WARNING,
             )
-        if result.source == "synthetic":
-            synth_next += result.records
         results[group] = result
 
     manifest = {"groups": {g: r.manifest_entry() for g, r in results.items()}}
@@ -542,21 +676,37 @@ def fetch_tle_groups(
 def _result(
     group: str,
     source: str,
-    url: str,
-    retrieved: str,
-    data: bytes,
-    parsed: TleParseResult,
+    src: _Source,
     path: Path,
+    fallback_reason: str | None,
+    *,
+    rejected: list[dict[str, Any]] | None = None,
+    duplicates: list[dict[str, Any]] | None = None,
 ) -> GroupResult:
-    for rej in parsed.rejected:
-        log.warning("%s: rejected record at line %d: %s", group, rej.line, rej.reason)
+    scr = src.screened
+    if rejected is None:
+        for rej in scr.rejected:
+            log.warning("%s: rejected record at line %d: %s", group, rej.line, rej.reason)
+        rejected = [r.to_dict() for r in scr.rejected]
+    if duplicates is None:
+        for dup in scr.duplicates:
+            log.warning(
+                "%s: duplicate of NORAD %d at line %d dropped (newer epoch at line %d)",
+                group,
+                dup.norad_id,
+                dup.line,
+                dup.kept_line,
+            )
+        duplicates = [d.to_dict() for d in scr.duplicates]
     return GroupResult(
         group=group,
         source=source,
-        url=url,
-        retrieved_utc=retrieved,
-        sha256=sha256_bytes(data),
-        records=len(parsed.records),
-        rejected=[r.to_dict() for r in parsed.rejected],
+        url=src.url,
+        retrieved_utc=src.retrieved_utc,
+        sha256=sha256_bytes(scr.data),
+        records=len(scr.records),
+        rejected=rejected,
         path=path,
+        duplicates=duplicates,
+        fallback_reason=fallback_reason,
     )

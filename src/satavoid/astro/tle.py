@@ -5,6 +5,8 @@ leading ``"0 "`` on the name line, as in the 3LE format, is dropped) and bare 2-
 element sets, mixed freely. Every record is validated before it is kept:
 
 - line numbers and order (a name, then ``1 ...``, then ``2 ...``);
+- a name line must look like a name (see :func:`name_line_problem`); any other line that is
+  not an element line is rejected as garbage and never becomes the name of the next set;
 - line length (69 columns after trailing whitespace is removed);
 - the mod-10 checksum of both lines (digits count their value, ``-`` counts 1);
 - the catalog number is the same on both lines;
@@ -17,6 +19,12 @@ A record that fails any check is reported as a :class:`Rejection` (group, 1-base
 number of the offending line, reason) and skipped; it is never silently kept. A text
 with no valid record raises :class:`TleError`.
 
+Catalogue-level checks are separate, because they need a reference time the text does
+not hold: :func:`epoch_window` rejects element sets whose epoch lies too far before or
+after a reference time (a download time, a snapshot's date), :func:`median_epoch` gives a
+robust date for a catalogue, and :func:`deduplicate` keeps one element set per catalog
+number (the newest epoch).
+
 Propagation (:func:`propagate_gcrs`) runs SGP4 for all satellites at once with
 ``sgp4.api.SatrecArray`` and converts TEME -> GCRS with astropy. Because astropy's
 TEME -> ITRS -> CIRS -> GCRS chain is linear in (r, v) at a fixed time (rotations, with
@@ -28,9 +36,10 @@ direct astropy transform to well below a millimetre (see tests/test_tle.py).
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +48,11 @@ from sgp4.conveniences import sat_epoch_datetime
 
 TLE_LINE_LENGTH = 69
 MINUTES_PER_DAY = 1440.0
+SECONDS_PER_DAY = 86400.0
+NAME_MAX_LENGTH = 24  # the TLE name line ("line 0") is 24 columns wide
+# Characters of a name line: letters, digits, space and the punctuation CelesTrak/SATCAT
+# names use (the 2024-12-03 snapshot has  &'()*+-./[]_ ), plus , : #
+_NAME_RE = re.compile(r"[A-Za-z0-9 &'()*+,\-./:\[\]_#]+")
 
 # GEO-regime classifier defaults (see geo_mask). Mean motion 0.9..1.1 rev/day is an
 # orbital period within about +-10 % of a sidereal day (semi-major axis about -2,600 to
@@ -89,6 +103,7 @@ class TleRecord:
     line1: str
     line2: str
     line_number: int  # 1-based line number of the record's first line
+    line1_number: int | None = None  # 1-based line number of line 1 (None: line_number)
 
     @property
     def mean_motion_rev_per_day(self) -> float:
@@ -102,9 +117,35 @@ class TleRecord:
     def inclination_deg(self) -> float:
         return math.degrees(self.satrec.inclo)
 
+    @property
+    def epoch_line_number(self) -> int:
+        """1-based line number of line 1, which holds the epoch."""
+        return self.line_number if self.line1_number is None else self.line1_number
+
     def lines(self) -> list[str]:
         out = [] if self.line0 is None else [self.line0]
         return out + [self.line1, self.line2]
+
+
+@dataclass(frozen=True)
+class Duplicate:
+    """An element set dropped because another one of the same object has a newer epoch."""
+
+    group: str
+    norad_id: int
+    epoch: datetime
+    line: int  # 1-based line number of the dropped record's first line
+    line1: str  # its line 1 as read
+    kept_line: int  # 1-based line number of the record kept instead
+
+    def to_dict(self) -> dict[str, int | str]:
+        return {
+            "norad_id": self.norad_id,
+            "epoch_utc": self.epoch.astimezone(UTC).isoformat(),
+            "line": self.line,
+            "line1": self.line1,
+            "kept_line": self.kept_line,
+        }
 
 
 @dataclass
@@ -148,6 +189,40 @@ def _kind(line: str) -> int | None:
     if s.startswith("2 ") or s == "2":
         return 2
     return 0
+
+
+def name_line_problem(line: str) -> str | None:
+    """None if `line` can be a name line, else why it cannot.
+
+    The rule (applied to a line that is neither blank nor an element line, i.e. does not
+    start with ``"1 "`` or ``"2 "``): once surrounding whitespace and an optional leading
+    ``"0 "`` (3LE) are removed, the name must
+
+    - be 1 to 24 characters long (the TLE name line is 24 columns wide; a broken element
+      line, e.g. one that lost the space after its line number, is far longer);
+    - consist of ASCII letters, digits, spaces and the punctuation ``& ' ( ) * + , - . / :
+      [ ] _ #`` (no control characters, no non-ASCII text such as undecodable bytes, no
+      markup such as an HTML error page's ``<`` ``>``);
+    - contain at least one letter (a fragment of a wrapped element line is digits,
+      spaces and signs only; every name in the 2024-12-03 CelesTrak snapshot has a
+      letter, e.g. ``2021-091B``).
+
+    A line that breaks the rule is rejected as garbage, so the element set after it is
+    read as a bare 2-line set (named by its catalog number) instead of taking it as name.
+    """
+    name = line.strip()
+    if name == "0" or name.startswith("0 "):
+        name = name[2:].strip()
+    if not name:
+        return "it is empty after the '0 ' prefix"
+    if len(name) > NAME_MAX_LENGTH:
+        return f"{len(name)} characters, a name has at most {NAME_MAX_LENGTH}"
+    if not _NAME_RE.fullmatch(name):
+        bad = next(ch for ch in name if not _NAME_RE.fullmatch(ch))
+        return f"character {bad!r} is not used in names"
+    if not any(ch.isascii() and ch.isalpha() for ch in name):
+        return "it has no letter"
+    return None
 
 
 def _num(line: str, lo: int, hi: int, what: str, lineno: int) -> float:
@@ -246,11 +321,18 @@ def _build(
         line1=l1,
         line2=l2,
         line_number=first,
+        line1_number=n1,
     )
 
 
 def parse_tle(text: str | bytes, group: str = "", *, source: str | None = None) -> TleParseResult:
     """Parse 3-line and/or 2-line element sets; malformed records are reported and skipped.
+
+    Lines are classified as blank (ignored), element lines (``1 ...`` / ``2 ...``) or
+    others. Another line is a name line only if it passes :func:`name_line_problem`
+    (at most 24 characters of name text with a letter and no control, non-ASCII or markup
+    characters); otherwise it is rejected as garbage ("... is not a name line ...") and
+    the element set after it, if any, is read as a bare 2-line set.
 
     Raises TleError when no valid record is found (empty text, or every record rejected).
     """
@@ -282,6 +364,11 @@ def parse_tle(text: str | bytes, group: str = "", *, source: str | None = None) 
         name_line: str | None = None
         first = n
         if kind == 0:
+            problem = name_line_problem(s)
+            if problem is not None:
+                reject(n, f"line {s.strip()[:40]!r} is not a name line ({problem}); ignored")
+                k += 1
+                continue
             name_line = s
             k += 1
             if k >= len(rows):
@@ -343,6 +430,98 @@ def format_tle(records: Iterable[TleRecord]) -> str:
     for rec in records:
         lines.extend(rec.lines())
     return "".join(line + "\n" for line in lines)
+
+
+# --------------------------------------------------------------------------- catalogue checks
+def _utc(dt: datetime) -> datetime:
+    return dt.astimezone(UTC) if dt.tzinfo is not None else dt.replace(tzinfo=UTC)
+
+
+def median_epoch(records: Sequence[TleRecord]) -> datetime:
+    """The median epoch of the records (the lower median: always one record's epoch).
+
+    A robust date for a catalogue: a minority of element sets with wrong epochs (a
+    corrupted year, a far-future prediction) cannot move it, unlike the newest epoch.
+    """
+    epochs = sorted(r.epoch for r in records)
+    if not epochs:
+        raise ValueError("median_epoch: no record")
+    return epochs[(len(epochs) - 1) // 2]
+
+
+def epoch_window(
+    records: Sequence[TleRecord],
+    reference: datetime,
+    *,
+    max_age_days: float,
+    max_ahead_days: float,
+    group: str = "",
+    what: str = "reference time",
+    age_key: str = "max_epoch_age_days",
+    ahead_key: str = "max_epoch_ahead_days",
+) -> tuple[list[TleRecord], list[Rejection]]:
+    """Split records into those with reference - max_age <= epoch <= reference + max_ahead
+    (kept, in order) and Rejections for the others (at the line holding the epoch).
+
+    ``reference`` is naive-UTC or aware; ``what`` names it in the reasons (e.g. "download
+    time"), ``age_key`` / ``ahead_key`` name the settings that set the bounds.
+    """
+    if max_age_days < 0 or max_ahead_days < 0:
+        raise ValueError(
+            f"epoch window bounds must be >= 0 days (got {age_key}={max_age_days}, "
+            f"{ahead_key}={max_ahead_days})"
+        )
+    ref = _utc(reference)
+    lo = ref - timedelta(days=max_age_days)
+    hi = ref + timedelta(days=max_ahead_days)
+    ref_text = ref.replace(microsecond=0).isoformat()
+    kept: list[TleRecord] = []
+    rejected: list[Rejection] = []
+    for rec in records:
+        if lo <= rec.epoch <= hi:
+            kept.append(rec)
+            continue
+        days = (rec.epoch - ref).total_seconds() / SECONDS_PER_DAY
+        if days > 0:
+            rel = f"{days:.1f} days after the {what} {ref_text} (ahead; {ahead_key} is "
+            rel += f"{max_ahead_days:g})"
+        else:
+            rel = f"{-days:.1f} days before the {what} {ref_text} ({age_key} is "
+            rel += f"{max_age_days:g})"
+        reason = f"epoch {rec.epoch.astimezone(UTC).isoformat()} is {rel}"
+        rejected.append(Rejection(group, rec.epoch_line_number, reason))
+    return kept, rejected
+
+
+def deduplicate(
+    records: Sequence[TleRecord], group: str = ""
+) -> tuple[list[TleRecord], list[Duplicate]]:
+    """One record per catalog number: the one with the newest epoch (the first one in the
+    text on a tie). Kept records stay in text order; the dropped ones are returned in
+    text order with the line of the record kept instead."""
+    best: dict[int, int] = {}  # NORAD id -> index of the record kept
+    for i, rec in enumerate(records):
+        j = best.get(rec.norad_id)
+        if j is None or rec.epoch > records[j].epoch:
+            best[rec.norad_id] = i
+    kept: list[TleRecord] = []
+    dropped: list[Duplicate] = []
+    for i, rec in enumerate(records):
+        winner = records[best[rec.norad_id]]
+        if best[rec.norad_id] == i:
+            kept.append(rec)
+        else:
+            dropped.append(
+                Duplicate(
+                    group=group,
+                    norad_id=rec.norad_id,
+                    epoch=rec.epoch,
+                    line=rec.line_number,
+                    line1=rec.line1,
+                    kept_line=winner.line_number,
+                )
+            )
+    return kept, dropped
 
 
 # --------------------------------------------------------------------------- classifier

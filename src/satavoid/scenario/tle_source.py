@@ -5,26 +5,58 @@ filtered to the GEO regime. At each draw the agent is a randomly chosen GEO obje
 objects are propagated by SGP4 to the episode epoch (TEME -> GCRS), and the neighbours
 inside scenario.background_range_m become background debris (nearest first). Threats are
 still injected by the generator.
+
+The catalog is screened like the fetch_tle stage screens it (defence in depth, for a
+geo.tle written by hand or by an older fetch): element sets whose epoch is more than
+tle.max_epoch_age_days before or tle.max_epoch_ahead_days after the catalog's median
+epoch are left out (logged), and one element set per NORAD id is kept (the newest). The
+reference epoch is the newest epoch left, so one element set dated 2055 cannot move every
+episode to 2055.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
 
-from satavoid.astro.tle import geo_mask, propagate_gcrs, read_tle
-from satavoid.config import Params
+from satavoid.astro.tle import (
+    deduplicate,
+    epoch_window,
+    geo_mask,
+    median_epoch,
+    propagate_gcrs,
+    read_tle,
+)
+from satavoid.config import Params, TleConfig
+
+log = logging.getLogger(__name__)
+_TLE_DEFAULTS = TleConfig()
 
 
 class GeoCatalog:
     def __init__(self, records, background_range_m: tuple[float, float],
-                 slot_max_inclination_deg: float = 5.0):
+                 slot_max_inclination_deg: float = 5.0, *,
+                 max_epoch_age_days: float = _TLE_DEFAULTS.max_epoch_age_days,
+                 max_epoch_ahead_days: float = _TLE_DEFAULTS.max_epoch_ahead_days):
+        records = list(records)
         if not records:
             raise ValueError("the GEO catalog is empty: no GEO-regime record in the TLE data")
-        self.records = list(records)
+        kept, self.rejected = epoch_window(
+            records, median_epoch(records), max_age_days=max_epoch_age_days,
+            max_ahead_days=max_epoch_ahead_days, group="geo",
+            what="median epoch of the catalog", age_key="tle.max_epoch_age_days",
+            ahead_key="tle.max_epoch_ahead_days")
+        for rej in self.rejected:
+            log.warning("GEO catalog: element set left out: %s", rej)
+        kept, self.duplicates = deduplicate(kept, "geo")
+        for dup in self.duplicates:
+            log.warning("GEO catalog: NORAD %d at line %d left out: a newer element set is at "
+                        "line %d", dup.norad_id, dup.line, dup.kept_line)
+        self.records = kept
         # the agent holds a geostationary slot: only near-equatorial objects qualify
         self.slot_ok = np.array([r.inclination_deg <= slot_max_inclination_deg
                                  and 0.99 <= r.mean_motion_rev_per_day <= 1.01
@@ -56,7 +88,8 @@ class GeoCatalog:
 
 
 def load_geo_catalog(params: Params, tle_dir: str | Path | None = None) -> GeoCatalog:
-    path = Path(tle_dir or params.tle.out_dir) / "geo.tle"
+    """The GEO catalog from `tle_dir` (default tle.out_dir, taken from the params' root)."""
+    path = params.path(tle_dir or params.tle.out_dir) / "geo.tle"
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: run `dvc repro fetch_tle` first "
                                 "(scenario.source: tle needs the GEO catalog)")
@@ -66,4 +99,6 @@ def load_geo_catalog(params: Params, tle_dir: str | Path | None = None) -> GeoCa
                     max_eccentricity=t.geo_max_eccentricity,
                     max_inclination_deg=t.geo_max_inclination_deg)
     recs = [r for r, m in zip(res.records, mask) if m]
-    return GeoCatalog(recs, params.scenario.background_range_m)
+    return GeoCatalog(recs, params.scenario.background_range_m,
+                      max_epoch_age_days=t.max_epoch_age_days,
+                      max_epoch_ahead_days=t.max_epoch_ahead_days)
