@@ -117,10 +117,10 @@ def test_no_successful_controller_beats_the_bound(two_runs):
 
 
 def test_missing_models_are_skipped_or_fatal(tmp_path):
-    p = _params(controllers=["ppo", "no_action"])
+    p = _params(controllers=["ppo", "no_action"], require_models=False)
     m, out = _run(tmp_path, p)
     assert set(m) == {"no_action"}
-    strict = _params(controllers=["ppo", "no_action"], require_models=True)
+    strict = _params(controllers=["ppo", "no_action"])  # require_models: true by default
     with pytest.raises(FileNotFoundError, match="train_ppo"):
         _run(tmp_path, strict, "strict", blueprints=tmp_path / "bp")
     assert not (tmp_path / "strict").exists()  # nothing half-written

@@ -10,7 +10,14 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import signal
+import socket
+import sqlite3
 import subprocess
+import tempfile
+import threading
+import time
+import urllib.parse
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -18,6 +25,10 @@ from typing import Any
 from satavoid.config import Params
 
 EVAL_RUN_FILE = "reports/mlflow_eval_run.json"
+
+
+class TrackingError(RuntimeError):
+    """The MLflow tracking store cannot be used; the message names tracking.tracking_uri."""
 
 
 def project_root(start: Path | None = None) -> Path:
@@ -40,6 +51,169 @@ def tracking_uri(params: Params) -> str:
     if env:
         return env
     return f"sqlite:///{project_root() / 'mlflow.db'}"
+
+
+def _where(params: Params) -> str:
+    if params.tracking.tracking_uri:
+        return "tracking.tracking_uri in params.yaml"
+    if os.environ.get("MLFLOW_TRACKING_URI"):
+        return "$MLFLOW_TRACKING_URI (tracking.tracking_uri is null)"
+    return "the default (tracking.tracking_uri is null)"
+
+
+def _local_store_problem(uri: str) -> str | None:
+    """For a sqlite or file store: why it cannot be written, or None."""
+    parsed = urllib.parse.urlparse(uri)
+    if parsed.scheme == "sqlite":
+        path = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else None
+        if not path or path == ":memory:":
+            return None
+        db = Path("/" + path.lstrip("/")) if uri.startswith("sqlite:////") else Path(path)
+        target = db if db.exists() else db.parent
+    elif parsed.scheme in ("", "file"):
+        target = Path(parsed.path if parsed.scheme == "file" else uri)
+        while not target.exists() and target != target.parent:
+            target = target.parent
+    else:
+        return None
+    if not target.exists():
+        return f"{target} does not exist"
+    folder = target if target.is_dir() else target.parent
+    try:  # a real write: os.access says yes to root on folders it cannot write
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        return f"cannot write in {folder} ({exc.strerror or exc})"
+    if parsed.scheme == "sqlite" and target.is_file():
+        try:
+            con = sqlite3.connect(f"file:{target}?mode=rw", uri=True, timeout=1.0)
+            try:
+                con.execute("BEGIN IMMEDIATE")
+                con.rollback()
+            finally:
+                con.close()
+        except sqlite3.Error as exc:
+            return f"{target} cannot be written by sqlite ({exc})"
+    return None
+
+
+def _probe(uri: str, timeout_s: float) -> str | None:
+    """Ask the store for one experiment in a worker thread; why it failed, or None."""
+    result: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            from mlflow import MlflowClient
+
+            MlflowClient(tracking_uri=uri).search_experiments(max_results=1)
+            result["ok"] = True
+        except Exception as exc:  # noqa: BLE001 (reported to the user)
+            result["error"] = f"{type(exc).__name__}: {str(exc).splitlines()[0][:300]}"
+
+    t = threading.Thread(target=work, name="mlflow-probe", daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        return f"no answer within {timeout_s:g} s"
+    return result.get("error")
+
+
+def _http_problem(uri: str, timeout_s: float) -> str | None:
+    import requests
+
+    try:
+        r = requests.get(uri.rstrip("/") + "/health", timeout=timeout_s)
+    except requests.RequestException as exc:
+        return f"{type(exc).__name__}: {str(exc)[:300]}"
+    if r.status_code != 200:
+        return f"GET /health answered HTTP {r.status_code}"
+    return None
+
+
+def configure_client(params: Params) -> None:
+    """Give the MLflow client a time limit (its defaults retry for minutes)."""
+    t = params.tracking.timeout_s
+    os.environ["MLFLOW_HTTP_REQUEST_TIMEOUT"] = str(max(1, int(round(t))))
+    os.environ["MLFLOW_HTTP_REQUEST_MAX_RETRIES"] = "1"
+    os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"] = "1"
+
+
+def check_tracking(params: Params) -> str:
+    """Check that the tracking store answers and can be written, within
+    tracking.timeout_s; raise TrackingError naming the URI and where it came from.
+    Returns the URI. Call it before a stage changes any output."""
+    uri = tracking_uri(params)
+    t = params.tracking.timeout_s
+    configure_client(params)
+    t0 = time.monotonic()
+    scheme = urllib.parse.urlparse(uri).scheme
+    problem = _local_store_problem(uri)
+    if problem is None and scheme in ("http", "https"):
+        problem = _http_problem(uri, t)
+    if problem is None:
+        problem = _probe(uri, max(0.5, t - (time.monotonic() - t0)))
+    if problem is not None:
+        raise TrackingError(
+            f"MLflow tracking store {uri} (from {_where(params)}) is not usable: {problem}. "
+            "Fix or change tracking.tracking_uri (or MLFLOW_TRACKING_URI), or run the stage "
+            "script with --no-mlflow where it has one; nothing was changed.")
+    return uri
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def fail_stale_runs(params: Params, stage: str) -> list[str]:
+    """Mark FAILED the runs of `stage` still RUNNING although the process that started them
+    on this host is gone (killed with SIGKILL, machine crash). Returns their ids."""
+    import mlflow
+
+    client = mlflow.MlflowClient()
+    exp = client.get_experiment_by_name(params.tracking.experiment_name)
+    if exp is None:
+        return []
+    host = socket.gethostname()
+    runs = client.search_runs(
+        [exp.experiment_id],
+        filter_string=f"attributes.status = 'RUNNING' and tags.stage = '{stage}' "
+                      f"and tags.host = '{host}'",
+        max_results=200)
+    stale = []
+    for r in runs:
+        try:
+            pid = int(r.data.tags.get("pid", ""))
+        except ValueError:
+            continue
+        if pid != os.getpid() and not _pid_alive(pid):
+            client.set_tag(r.info.run_id, "failure", "process gone (killed); marked by a later run")
+            client.set_terminated(r.info.run_id, status="FAILED")
+            stale.append(r.info.run_id)
+    return stale
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """SIGTERM (what `kill`, DVC's queue and CI send) unwinds like Ctrl-C, so the run is
+    closed as FAILED and temporary outputs are cleaned, instead of dying RUNNING."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):  # noqa: ARG001
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def git_commit() -> str:
@@ -69,16 +243,20 @@ def start_run(params: Params, stage: str, run_name: str | None = None) -> Iterat
     """An MLflow run tagged with commit, DVC experiment, stage and params hash."""
     import mlflow
 
+    configure_client(params)
     mlflow.set_tracking_uri(tracking_uri(params))
     mlflow.set_experiment(params.tracking.experiment_name)
+    fail_stale_runs(params, stage)
     tags = {
         "git_commit": git_commit(),
         "dvc_experiment": dvc_experiment_name(),
         "stage": stage,
         "params_hash": params.hash(),
+        "host": socket.gethostname(),
+        "pid": str(os.getpid()),
     }
-    with mlflow.start_run(run_name=run_name or f"{stage}-{tags['dvc_experiment']}",
-                          tags=tags) as run:
+    with _sigterm_raises(), mlflow.start_run(
+            run_name=run_name or f"{stage}-{tags['dvc_experiment']}", tags=tags) as run:
         flat = _flat_params(params)
         items = list(flat.items())
         for i in range(0, len(items), 100):

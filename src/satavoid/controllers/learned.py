@@ -73,7 +73,10 @@ class SB3Policy(Controller):
                 f"train_{algo} stage (`{PRODUCER[algo]}`)"
             )
         self.model_path = path
-        from satavoid.training.common import deterministic_torch
+        from satavoid.controllers.model_spec import check_model
+        from satavoid.determinism import deterministic_torch
+
+        self.spec = check_model(path, params, algo)  # ModelSpecError naming what differs
 
         deterministic_torch(params.training.torch_threads)  # byte-identical evaluations
         if algo == "ppo":

@@ -7,7 +7,6 @@ so a failed or interrupted run leaves no partial output behind.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from pathlib import Path
@@ -19,8 +18,15 @@ from satavoid.config import Params
 from satavoid.evaluation.metrics import metrics_from_episodes, write_metrics
 from satavoid.evaluation.runner import run_controller
 from satavoid.evaluation.telemetry import TelemetryWriter
+from satavoid.fileio import atomic_write_text, fix_modes, remove_path, remove_stale, replace_path
 from satavoid.scenario.store import load_split
-from satavoid.tracking import EVAL_RUN_FILE, log_metrics_flat, start_run, tracking_uri
+from satavoid.tracking import (
+    EVAL_RUN_FILE,
+    check_tracking,
+    log_metrics_flat,
+    start_run,
+    tracking_uri,
+)
 
 LEARNED = ("ppo", "dqn")
 
@@ -37,20 +43,13 @@ def resolve_controllers(params: Params, models_dir: str | Path) -> tuple[list, l
             if not path.exists():
                 msg = (f"no {name} model at {path} (produced by `dvc repro train_{name}`)")
                 if params.evaluation.require_models:
-                    raise FileNotFoundError(msg)
+                    raise FileNotFoundError(
+                        f"{msg}; to evaluate without it, drop {name!r} from "
+                        "evaluation.controllers or set evaluation.require_models: false")
                 notices.append(f"skipped {name}: {msg}")
                 continue
         ctrls.append(make_controller(name, params, model_path=path))
     return ctrls, notices
-
-
-def _replace(tmp: Path, final: Path) -> None:
-    if final.is_dir():
-        shutil.rmtree(final)
-    elif final.exists():
-        final.unlink()
-    final.parent.mkdir(parents=True, exist_ok=True)
-    os.replace(tmp, final)
 
 
 def run(
@@ -64,10 +63,19 @@ def run(
     progress: bool = True,
 ) -> dict:
     ev = params.evaluation
+    metrics_path, episodes_path, telemetry_dir = (params.path(metrics_path),
+                                                  params.path(episodes_path),
+                                                  params.path(telemetry_dir))
+    run_file = params.path(EVAL_RUN_FILE)
+    # the previous run's pointer goes first: a report must never attach to an old run
+    run_file.unlink(missing_ok=True)
+    if log_mlflow:
+        check_tracking(params)  # before any output changes, within tracking.timeout_s
+    remove_stale(metrics_path, episodes_path, telemetry_dir, run_file)
     bps = load_split(params, "eval", blueprint_dir, limit=ev.episodes)
     if not bps:
         raise ValueError("the eval split is empty")
-    ctrls, notices = resolve_controllers(params, models_dir or ev.models_dir)
+    ctrls, notices = resolve_controllers(params, params.path(models_dir or ev.models_dir))
     for n in notices:
         print(f"NOTICE: {n}")
     if not ctrls:
@@ -79,8 +87,6 @@ def run(
     bounds = np.asarray(dv_bounds(params, bps), dtype=float)
     print(f"dv bounds for {len(bps)} episodes in {time.perf_counter() - t0:.1f} s")
 
-    metrics_path, episodes_path, telemetry_dir = (Path(metrics_path), Path(episodes_path),
-                                                  Path(telemetry_dir))
     tel_tmp = telemetry_dir.with_name(telemetry_dir.name + ".tmp")
     shutil.rmtree(tel_tmp, ignore_errors=True)
     frames, timings = [], {}
@@ -111,19 +117,23 @@ def run(
     met_tmp = metrics_path.with_name(metrics_path.name + ".tmp2")
     write_metrics(metrics, met_tmp)
     if ev.telemetry:
-        _replace(tel_tmp, telemetry_dir)
-    _replace(ep_tmp, episodes_path)
-    _replace(met_tmp, metrics_path)
+        fix_modes(tel_tmp)
+        replace_path(tel_tmp, telemetry_dir)
+    else:
+        remove_path(telemetry_dir)  # no telemetry of another run left beside these metrics
+    fix_modes(ep_tmp)
+    replace_path(ep_tmp, episodes_path)
+    replace_path(met_tmp, metrics_path)
     for name, secs in timings.items():
         m = metrics[name]
         print(f"{name:>11}: success {m['success_rate']:.3f}  collisions {m['collisions']:4d}  "
               f"dv {m['avg_delta_v_mps']:.3f} m/s  eff {m['dv_efficiency']}  ({secs:.1f} s)")
     if log_mlflow:
-        _log_mlflow(params, metrics, metrics_path, notices, timings)
+        _log_mlflow(params, metrics, metrics_path, notices, timings, run_file)
     return metrics
 
 
-def _log_mlflow(params, metrics, metrics_path: Path, notices, timings) -> None:
+def _log_mlflow(params, metrics, metrics_path: Path, notices, timings, run_file: Path) -> None:
     try:
         import mlflow
 
@@ -134,7 +144,6 @@ def _log_mlflow(params, metrics, metrics_path: Path, notices, timings) -> None:
             if notices:
                 mlflow.set_tag("notices", "; ".join(notices)[:5000])
             info = {"run_id": run.info.run_id, "tracking_uri": tracking_uri(params)}
-        Path(EVAL_RUN_FILE).parent.mkdir(parents=True, exist_ok=True)
-        Path(EVAL_RUN_FILE).write_text(json.dumps(info, indent=2) + "\n")
+        atomic_write_text(run_file, json.dumps(info, indent=2) + "\n")
     except Exception as exc:  # tracking must never lose the evaluation itself
         print(f"WARNING: MLflow logging failed ({exc}); results are on disk")

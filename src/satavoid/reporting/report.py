@@ -23,6 +23,7 @@ from typing import Any
 import pandas as pd
 
 from satavoid.config import CONTROLLER_KEYS, Params
+from satavoid.fileio import atomic_write_text
 from satavoid.reporting import figures as figs
 from satavoid.reporting import tables as tabs
 
@@ -205,10 +206,11 @@ def run(
     mlflow_run_file: str | Path | None = "reports/mlflow_eval_run.json",
     commit: str | None = None,
 ) -> ReportResult:
-    """Build the whole report. Relative paths are taken from `root` (default: cwd)."""
+    """Build the whole report. Relative paths are taken from `root` (default: the params'
+    root, the folder of the params file, so the stage works from any working directory)."""
     from satavoid.tracking import git_commit
 
-    base = Path(root) if root is not None else Path.cwd()
+    base = Path(root) if root is not None else params.root
 
     def at(p: str | Path) -> Path:
         p = Path(p)
@@ -259,7 +261,7 @@ def run(
 
     readme_text = _readme(params, out, metrics, tables, table_files, figure_files, notes,
                           commit or git_commit())
-    readme = tabs.atomic_write_text(out / "README.md", readme_text)
+    readme = atomic_write_text(out / "README.md", readme_text)
 
     logged = False
     if mlflow_run_file is not None:

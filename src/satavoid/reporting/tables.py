@@ -8,8 +8,6 @@ left out; the caller notes them.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +16,7 @@ from typing import Any
 import pandas as pd
 
 from satavoid.config import CONTROLLER_KEYS
+from satavoid.fileio import atomic_write_text
 from satavoid.reporting import paper
 
 DISPLAY_NAMES: dict[str, str] = {
@@ -46,21 +45,6 @@ def order_controllers(keys: Iterable[str]) -> list[str]:
 
 
 # --------------------------------------------------------------------------- file helpers
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    """Write `text` to `path` through a temporary file in the same folder and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def atomic_write_csv(df: pd.DataFrame, path: str | Path) -> Path:
     return atomic_write_text(path, df.to_csv(index=False, lineterminator="\n"))
 

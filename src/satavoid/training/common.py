@@ -15,9 +15,10 @@ Curriculum (`Curriculum`, `CurriculumCallback`): training.curriculum is enforced
   happens right after the env step that reaches the boundary and applies to the episodes
   reset from then on (episodes under way finish as drawn). The LAST stage runs on to the
   end of training whatever its own `steps`: when the stages sum to less than the budget it
-  is extended, when they sum to more the later stages are never reached (PPO's budget is
-  also rounded up to whole rollouts, n_steps * n_envs). An empty list means no curriculum:
-  one stage named after the env's default stage ("train") with the scenario's own values.
+  is extended; a stage that would start at or after the budget is refused when the params
+  load (PPO's budget is also rounded up to whole rollouts, n_steps * n_envs). An empty list
+  means no curriculum: one stage named after the env's default stage ("train") with the
+  scenario's own values.
 
 Validation (`Validator`, `ValidationCallback`): every training.eval_every_steps, the first
   training.validation_episodes blueprints of the validation split (built once and cached)
@@ -52,14 +53,16 @@ Resume (`CheckpointCallback`, `find_checkpoint`): every training.checkpoint_ever
   TensorBoard logs, when on, are kept in <work dir>/tensorboard/). Exact resumption assumes
   the same code, torch_threads and machine, like every other reproducibility claim here.
 
-Outputs are written only when training completes, each atomically (temporary file, then
-os.replace); the contract files of an earlier run are removed when a run starts, so
-models/<algo>/ never mixes two runs nor holds a half-written model.zip.
+Outputs are written only when training completes, into a temporary folder beside
+models/<algo>/ that replaces it as a whole once the model, the CSVs and the MLflow artifacts
+are all written: models/<algo>/ never mixes two runs nor holds a half-written model.zip, and a
+run that fails (tracking store unusable, checked first with a time limit; interrupted;
+crashed) leaves the previous model in place. Each zip carries its observation/action spec
+(satavoid.controllers.model_spec), checked whenever the model is loaded for evaluation.
 """
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import math
@@ -79,9 +82,19 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
 from satavoid.config import CurriculumStage, Params
 from satavoid.controllers.learned import action_head, policy_actions
+from satavoid.determinism import deterministic_torch
 from satavoid.env.core import COLLISION, BatchedCore
 from satavoid.env.observation import observe
 from satavoid.env.vec_env import SatAvoidVecEnv
+from satavoid.fileio import (
+    atomic_copy,
+    atomic_write_bytes,
+    atomic_write_json,
+    remove_path,
+    remove_stale,
+    replace_path,
+    write_csv,
+)
 from satavoid.scenario.generator import ScenarioGenerator, Stage
 
 PROGRESS_COLUMNS = ("timesteps", "stage", "ep_rew_mean", "collision_rate", "dv_mean_mps")
@@ -92,13 +105,6 @@ LATEST = "latest.json"
 
 
 # --------------------------------------------------------------------------- seeding
-def deterministic_torch(torch_threads: int = 1) -> None:
-    """Fixed thread count and deterministic kernels: a float reduction split over a varying
-    number of threads changes the last bits of a policy's output between runs."""
-    torch.set_num_threads(int(torch_threads))
-    torch.use_deterministic_algorithms(True)
-
-
 def seed_everything(seed: int, torch_threads: int = 1) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)  # noqa: NPY002 (SB3 samples from the global RNG)
@@ -111,7 +117,6 @@ def env_seed(params: Params) -> int:
     return int(s) if s is not None else int(params.scenario.train.seed)
 
 
-# --------------------------------------------------------------------------- atomic files
 def training_env_params(params: Params, algo: str) -> Params:
     """Params of `algo`'s training envs: env.max_steps replaced by its training episode
     length (Params.training_episode_steps)."""
@@ -121,55 +126,11 @@ def training_env_params(params: Params, algo: str) -> Params:
     return params.model_copy(update={"env": params.env.model_copy(update={"max_steps": n})})
 
 
-def _tmp(path: Path) -> Path:
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp(path)
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
-
-
-def atomic_write_json(path: str | Path, obj: Any) -> None:
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
-
-
-def atomic_copy(src: str | Path, dst: str | Path) -> None:
-    atomic_write_bytes(dst, Path(src).read_bytes())
-
-
 def atomic_save_model(model, path: str | Path) -> None:
     """model.save into memory, then one atomic write: readers see the old file or the new."""
     buf = io.BytesIO()
     model.save(buf)
     atomic_write_bytes(path, buf.getvalue())
-
-
-def _fmt(v: Any) -> Any:
-    return repr(float(v)) if isinstance(v, float | np.floating) else v
-
-
-def write_csv(path: str | Path, columns: Sequence[str], rows: Sequence[dict]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(columns)
-    for r in rows:
-        w.writerow([_fmt(r[c]) for c in columns])
-    atomic_write_text(path, buf.getvalue())
 
 
 def _mean(x: Sequence[float]) -> float:
@@ -630,13 +591,6 @@ class TrainResult:
     env: Any = field(default=None, repr=False)
 
 
-def _clear_outputs(out_dir: Path) -> None:
-    for name in OUT_FILES:
-        f = out_dir / name
-        if f.exists():
-            f.unlink()
-
-
 def _clear_work_dir(work_dir: Path) -> None:
     """Remove what run_training put in work_dir (never anything else; TensorBoard logs stay)."""
     if not work_dir.exists():
@@ -658,22 +612,27 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
                  callbacks: Sequence[BaseCallback] = (), verbose: bool = True) -> TrainResult:
     import mlflow
 
-    from satavoid.tracking import start_run
+    from satavoid.controllers.model_spec import model_spec, with_spec
+    from satavoid.tracking import check_tracking, start_run
 
     t_start = time.perf_counter()
     algo = spec.name
     tr = params.training
     cfg = spec.cfg
-    out_dir = Path(out_dir) if out_dir is not None else Path("models") / algo
-    work_dir = Path(work_dir) if work_dir is not None else Path(tr.cache_dir) / algo
+    out_dir = params.path(out_dir if out_dir is not None else Path("models") / algo)
+    work_dir = params.path(work_dir if work_dir is not None else Path(tr.cache_dir) / algo)
     total = int(cfg.total_timesteps)
+    # before anything changes: a tracking store that cannot be used fails here, in
+    # tracking.timeout_s, and the previous model stays where it is
+    check_tracking(params)
+    stage_dir = out_dir.with_name(f".{out_dir.name}.tmp")  # swapped in only on success
+    remove_stale(out_dir)
 
     seed_everything(cfg.seed, tr.torch_threads)
     ckpt = find_checkpoint(work_dir, params, algo) if resume else None
     if ckpt is None:
         _clear_work_dir(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
-    _clear_outputs(out_dir)
     best_path = work_dir / "best.zip"
 
     base = SatAvoidVecEnv(training_env_params(params, algo), cfg.n_envs, reward_set="train",
@@ -786,12 +745,15 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
             "validation_episodes": tr.validation_episodes,
             "params_hash": params.hash(),
         }
-        write_csv(out_dir / "progress.csv", PROGRESS_COLUMNS, prog_cb.rows)
-        write_csv(out_dir / "validation.csv", VALIDATION_COLUMNS, val_cb.rows)
-        atomic_copy(final_path, out_dir / "final.zip")
-        atomic_copy(best_path, out_dir / "best.zip")
-        atomic_copy(out_dir / f"{which}.zip", out_dir / "model.zip")
-        atomic_write_json(out_dir / "selected.json", selected)
+        remove_path(stage_dir)
+        stage_dir.mkdir(parents=True)
+        write_csv(stage_dir / "progress.csv", PROGRESS_COLUMNS, prog_cb.rows)
+        write_csv(stage_dir / "validation.csv", VALIDATION_COLUMNS, val_cb.rows)
+        mspec = model_spec(params, algo)  # the observation/action spec, inside each zip
+        for name, src in (("final.zip", final_path), ("best.zip", best_path)):
+            atomic_write_bytes(stage_dir / name, with_spec(src.read_bytes(), mspec))
+        atomic_copy(stage_dir / f"{which}.zip", stage_dir / "model.zip")
+        atomic_write_json(stage_dir / "selected.json", selected)
 
         wall = time.perf_counter() - t_start
         summary = {f"selected/{k}": selected[k] for k in VALIDATION_COLUMNS[2:]}
@@ -803,9 +765,10 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
         mlflow.log_dict(params.model_dump(mode="json"), "config/params.yaml")
         mlflow.log_dict(params.model_dump(mode="json"), "config/params.json")
         for name in ("model.zip", "selected.json", "progress.csv", "validation.csv"):
-            mlflow.log_artifact(str(out_dir / name), artifact_path="model" if
+            mlflow.log_artifact(str(stage_dir / name), artifact_path="model" if
                                 name.endswith(".zip") else None)
         run_id = run.info.run_id
+        replace_path(stage_dir, out_dir)  # last: the old model stays until all succeeded
 
     _clear_work_dir(work_dir)
     if verbose:
