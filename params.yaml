@@ -101,6 +101,7 @@ env:
   threat_horizon_s: 3600.0
   position_scale_m: 100000.0
   velocity_scale_mps: 1000.0
+  knowledge: perfect
 reward:
   safety_buffer_m: 1000.0
   soft_dv_budget_mps: 20.0
@@ -244,3 +245,22 @@ tracking:
 report:
   dpi: 150
   sample_episodes: 3
+risk:
+  hbr_m: null
+  agent_class: owner_operator
+  debris_class: tle_debris
+  classes:
+    owner_operator:
+      sigma_position_rtn_m: [20.0, 100.0, 20.0]
+      sigma_velocity_rtn_mps: [0.002, 0.004, 0.002]
+      process_noise_mps2: 1.0e-09
+    tle_debris:
+      sigma_position_rtn_m: [200.0, 1000.0, 200.0]
+      sigma_velocity_rtn_mps: [0.02, 0.04, 0.02]
+      process_noise_mps2: 1.0e-08
+  stm_step_s: 100.0
+  cdm:
+    write: true
+    formats: [kvn, xml]
+    originator: SATAVOID
+    out_dir: data/cdm

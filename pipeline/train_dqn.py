@@ -1,6 +1,8 @@
-"""Stage train_dqn: DQN on SatAvoidVecEnv -> models/dqn/ (see satavoid.training.cli)."""
+"""DVC stage train_dqn: `satavoid train-dqn` (satavoid.cli), options as there."""
 
-from satavoid.training.cli import main
+import sys
+
+from satavoid.cli import main
 
 if __name__ == "__main__":
-    main("dqn")
+    sys.exit(main(["train-dqn", *sys.argv[1:]]))

@@ -1,6 +1,8 @@
-"""Stage train_ppo: PPO on SatAvoidVecEnv -> models/ppo/ (see satavoid.training.cli)."""
+"""DVC stage train_ppo: `satavoid train-ppo` (satavoid.cli), options as there."""
 
-from satavoid.training.cli import main
+import sys
+
+from satavoid.cli import main
 
 if __name__ == "__main__":
-    main("ppo")
+    sys.exit(main(["train-ppo", *sys.argv[1:]]))

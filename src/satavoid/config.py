@@ -38,7 +38,23 @@ from pydantic import (
 )
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_PARAMS = REPO_ROOT / "params.yaml"
+# the defaults shipped with the package (package data, equal to the repo's params.yaml:
+# tests/test_cli.py), so an installed satavoid works without the repo
+PACKAGED_PARAMS = Path(__file__).resolve().parent / "defaults" / "params.yaml"
+
+
+def _checkout_params() -> Path | None:
+    """The source checkout's params.yaml when this module runs from one (src/satavoid/ in a
+    folder holding pyproject.toml and params.yaml); None for an installed copy."""
+    if Path(__file__).resolve().parent.parent.name != "src":
+        return None
+    pyproject, params = REPO_ROOT / "pyproject.toml", REPO_ROOT / "params.yaml"
+    return params if pyproject.is_file() and params.is_file() else None
+
+
+CHECKOUT_PARAMS = _checkout_params()
+# the params file of the project this code belongs to: the checkout's, else the packaged one
+DEFAULT_PARAMS = CHECKOUT_PARAMS if CHECKOUT_PARAMS is not None else PACKAGED_PARAMS
 
 
 # a number in exponent notation without a dot or an exponent sign (3e-4, 1e6) is a float
@@ -360,6 +376,11 @@ class EnvConfig(_Model):
     threat_horizon_s: PosFloat = 3600.0  # observation: approaching objects ranked by miss
     position_scale_m: PosFloat = 100_000.0
     velocity_scale_mps: PosFloat = 1000.0
+    # what a controller sees of the debris: "perfect" (the truth, as in the paper) or
+    # "estimated" (each debris' state offset by an error drawn once per episode from its
+    # covariance at epoch, risk.classes, and carried along by the state-transition matrix);
+    # collisions, the reward and the metrics are always judged on the truth
+    knowledge: Literal["perfect", "estimated"] = "perfect"
 
 
 class RewardCoefficients(_Model):
@@ -419,6 +440,61 @@ class RewardConfig(_Model):
         projected_miss=2.0,
         milestone=10.0,
     )
+
+
+# --------------------------------------------------------------------------- risk
+class ObjectClassConfig(_Model):
+    """State uncertainty of one class of object at epoch: 1-sigma RTN position and velocity
+    (a diagonal RTN covariance) and the spectral density of a white acceleration noise."""
+
+    sigma_position_rtn_m: tuple[PosFloat, PosFloat, PosFloat]
+    sigma_velocity_rtn_mps: tuple[PosFloat, PosFloat, PosFloat]
+    process_noise_mps2: NonNegFloat = 0.0  # q: velocity variance grows by q^2 per second
+
+
+class CdmConfig(_Model):
+    write: Bool = True  # the evaluate stage writes one CDM per threat of the eval split
+    formats: tuple[Literal["kvn", "xml"], ...] = ("kvn", "xml")
+    originator: str = "SATAVOID"
+    out_dir: str = "data/cdm"
+
+    @model_validator(mode="after")
+    def _formats(self) -> CdmConfig:
+        if len(set(self.formats)) != len(self.formats):
+            raise ValueError(f"formats must not repeat (got {list(self.formats)})")
+        if self.write and not self.formats:
+            raise ValueError("formats is empty although write is true")
+        return self
+
+
+class RiskConfig(_Model):
+    # hard-body radius of the Pc; None: the blueprint's r_eff (sat + debris + margin radii)
+    hbr_m: PosFloat | None = None
+    agent_class: str = "owner_operator"
+    debris_class: str = "tle_debris"
+    # assumed orders of magnitude (docs/risk.md): an owner-operator GEO ephemeris (ranging)
+    # vs a TLE-derived debris state, whose along-track error is the largest
+    classes: dict[str, ObjectClassConfig] = Field(default_factory=lambda: {
+        "owner_operator": ObjectClassConfig(sigma_position_rtn_m=(20.0, 100.0, 20.0),
+                                            sigma_velocity_rtn_mps=(0.002, 0.004, 0.002),
+                                            process_noise_mps2=1e-9),
+        "tle_debris": ObjectClassConfig(sigma_position_rtn_m=(200.0, 1000.0, 200.0),
+                                        sigma_velocity_rtn_mps=(0.02, 0.04, 0.02),
+                                        process_noise_mps2=1e-8),
+    })
+    # covariances and the state-transition matrix are kept on this grid (interpolated
+    # between nodes); the states themselves come from the core at every step
+    stm_step_s: PosFloat = 100.0
+    cdm: CdmConfig = CdmConfig()
+
+    @model_validator(mode="after")
+    def _classes(self) -> RiskConfig:
+        for key in ("agent_class", "debris_class"):
+            name = getattr(self, key)
+            if name not in self.classes:
+                raise ValueError(f"{key} {name!r} is not one of risk.classes "
+                                 f"({sorted(self.classes)})")
+        return self
 
 
 # --------------------------------------------------------------------------- controllers
@@ -641,6 +717,7 @@ class Params(_Model):
     evaluation: EvaluationConfig = EvaluationConfig()
     tracking: TrackingConfig = TrackingConfig()
     report: ReportConfig = ReportConfig()
+    risk: RiskConfig = RiskConfig()
 
     @model_validator(mode="after")
     def _cross(self) -> Params:
@@ -837,16 +914,42 @@ def parse_params(data: dict[str, Any] | None, source: str = "<dict>",
         raise ConfigError(_format_error(err, source)) from None
 
 
+def default_params_file() -> Path:
+    """The file `load_params()` reads: ./params.yaml (the working directory's) if present,
+    else the source checkout's params.yaml when running from one, else the defaults
+    packaged with satavoid (PACKAGED_PARAMS)."""
+    local = Path.cwd() / "params.yaml"
+    if local.is_file():
+        return local
+    return CHECKOUT_PARAMS if CHECKOUT_PARAMS is not None else PACKAGED_PARAMS
+
+
 def load_params(path: str | Path | None = None) -> Params:
-    """Load and validate params.yaml (default: the repo's)."""
-    p = Path(path) if path is not None else Path.cwd() / "params.yaml"
-    if path is None and not p.exists():
-        p = DEFAULT_PARAMS
-    if not p.exists():
-        raise ConfigError(f"params file not found: {p}")
+    """Load and validate a params file (default: `default_params_file()`).
+
+    Relative paths in the params resolve against the file's folder (Params.path), except
+    for the packaged defaults: theirs resolve against the working directory at load, so an
+    installed package never reads or writes inside its own folder."""
+    p = Path(path) if path is not None else default_params_file()
+    if not p.is_file():
+        raise ConfigError(f"params file not found: {p}"
+                          + (" (not a file)" if p.exists() else ""))
     data = read_yaml(p)
     if data is None:
         raise ConfigError(f"{p}: the params file is empty (or only comments); write the "
                           "parameters out (see the repo's params.yaml)")
-    root = p.resolve().parent
+    root = Path.cwd() if p.resolve() == PACKAGED_PARAMS else p.resolve().parent
     return parse_params(data, str(p), root=root).with_root(root)
+
+
+def resolve_params(params: Params | str | Path | None = None) -> Params:
+    """`params` as a Params, for every API that takes params: a Params is returned as it
+    is, a path (str or path-like) is loaded with `load_params`, None loads the defaults
+    (`load_params()`: ./params.yaml, the checkout's, or the packaged ones)."""
+    if isinstance(params, Params):
+        return params
+    if params is None or isinstance(params, str) or hasattr(params, "__fspath__"):
+        return load_params(params)
+    raise TypeError(f"params must be a Params, a params file path or None, got "
+                    f"{type(params).__name__} (for a mapping of values use "
+                    "satavoid.config.parse_params)")

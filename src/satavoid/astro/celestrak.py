@@ -60,10 +60,8 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import os
 import re
 import socket
-import tempfile
 import time
 import zlib
 from collections.abc import Callable
@@ -90,6 +88,7 @@ from satavoid.astro.tle import (
     tle_checksum,
 )
 from satavoid.config import REPO_ROOT, TleConfig
+from satavoid.fileio import atomic_write_bytes
 
 log = logging.getLogger(__name__)
 
@@ -206,25 +205,6 @@ def _reason(exc: BaseException | str, limit: int = 400) -> str:
     text = " ".join(str(exc).split())
     text = re.sub(r" (object )?at 0x[0-9a-fA-F]+", "", text)
     return text if len(text) <= limit else text[: limit - 3] + "..."
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write bytes to path via a temporary file in the same folder and os.replace."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
 
 
 def _is_dns_failure(exc: BaseException) -> bool:
@@ -576,7 +556,7 @@ def fetch_tle_groups(
             if hit is not None:
                 src, rescreened = hit
                 if rescreened:
-                    atomic_write(path, src.screened.data)
+                    atomic_write_bytes(path, src.screened.data)
                     rej = [r.to_dict() for r in src.screened.rejected]
                     dup = [d.to_dict() for d in src.screened.duplicates]
                 else:
@@ -618,7 +598,7 @@ def fetch_tle_groups(
                 net_reason = f"no usable TLE in the response: {_reason(exc)}"
                 _report(f"{group}: CelesTrak returned no usable TLE ({exc})", logging.WARNING)
             else:
-                atomic_write(path, scr.data)
+                atomic_write_bytes(path, scr.data)
                 src = _Source(scr, url, iso_utc(when))
                 result = _result(group, "celestrak", src, path, None)
                 _report(
@@ -634,7 +614,7 @@ def fetch_tle_groups(
                 why += f"; snapshot: {snap}"
                 _report(f"{group}: no snapshot ({snap})")
             else:
-                atomic_write(path, snap.screened.data)
+                atomic_write_bytes(path, snap.screened.data)
                 result = _result(group, "snapshot", snap, path, why)
                 extra = f"; {snap.note}" if snap.note else ""
                 _report(
@@ -657,7 +637,7 @@ def fetch_tle_groups(
             parsed = parse_tle(data, group, source="synthetic")
             scr = screen(cfg, parsed, data, epoch, "synthetic epoch")
             label = f"synthetic:{group}?seed={cfg.synthetic_seed}&count={count}"
-            atomic_write(path, scr.data)
+            atomic_write_bytes(path, scr.data)
             synth = _Source(scr, label, iso_utc(epoch))
             result = _result(group, "synthetic", synth, path, why)
             synth_next += count  # the next group's synthetic catalog numbers follow on
@@ -669,7 +649,7 @@ def fetch_tle_groups(
 
     manifest = {"groups": {g: r.manifest_entry() for g, r in results.items()}}
     blob = (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode()
-    atomic_write(out / MANIFEST, blob)
+    atomic_write_bytes(out / MANIFEST, blob)
     return manifest
 
 

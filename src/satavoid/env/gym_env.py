@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from satavoid.config import Params, load_params
+from satavoid.config import Params, resolve_params
 from satavoid.env.core import COLLISION, OUTCOMES, BatchedCore, StepResult
 from satavoid.env.observation import CLIP, obs_dim, observe
 from satavoid.scenario.blueprint import Blueprint, BlueprintError
@@ -46,7 +46,7 @@ class SatAvoidEnv(gym.Env):
     def __init__(self, params: Params | None = None, reward_set: str = "train",
                  split: str = "train", stage: Stage | None = None):
         super().__init__()
-        self.params = params if params is not None else load_params()
+        self.params = resolve_params(params)  # a Params, a params file, or None: defaults
         self.reward_set = reward_set
         self.split = split
         self.stage = stage or Stage(name=split)

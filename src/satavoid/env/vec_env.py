@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvWrapper
 
-from satavoid.config import Params
+from satavoid.config import Params, resolve_params
 from satavoid.env.core import BatchedCore
 from satavoid.env.gym_env import step_infos
 from satavoid.env.observation import CLIP, obs_dim, observe
@@ -24,7 +24,7 @@ class SatAvoidVecEnv(VecEnv):
     def __init__(self, params: Params, n_envs: int, reward_set: str = "train",
                  split: str = "train", seed: int | None = None, stage: Stage | None = None,
                  reward_scale: float = 1.0):
-        self.params = params
+        self.params = params = resolve_params(params)
         self.reward_scale = float(reward_scale)  # what the learner sees; infos stay unscaled
         self.core = BatchedCore(params, n_envs, reward_set)
         self.generator = ScenarioGenerator(params)

@@ -21,7 +21,7 @@ import numpy as np
 from satavoid.astro import constants as C
 from satavoid.astro import dynamics as D
 from satavoid.astro.ephemeris import ephemeris_table
-from satavoid.config import Params
+from satavoid.config import Params, resolve_params
 from satavoid.scenario.blueprint import Blueprint
 
 SPLITS = ("train", "validation", "eval")
@@ -57,8 +57,8 @@ def episode_duration_s(params: Params) -> float:
 
 
 class ScenarioGenerator:
-    def __init__(self, params: Params, tle_catalog=None):
-        self.params = params
+    def __init__(self, params: Params | str | None, tle_catalog=None):
+        self.params = params = resolve_params(params)
         self.fm = D.force_model_from(params.physics)
         self.tle_catalog = tle_catalog
         if params.scenario.source == "tle" and tle_catalog is None:

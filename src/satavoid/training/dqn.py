@@ -17,7 +17,7 @@ from pathlib import Path
 from gymnasium import spaces
 from stable_baselines3 import DQN
 
-from satavoid.config import Params
+from satavoid.config import Params, resolve_params
 from satavoid.controllers.learned import dqn_action_table, table_head
 from satavoid.env.vec_env import ActionHeadVecEnv
 from satavoid.training.common import AlgoSpec, TrainResult, run_training
@@ -70,6 +70,8 @@ def spec(params: Params) -> AlgoSpec:
 def train(params: Params, out_dir: str | Path | None = None, work_dir: str | Path | None = None,
           resume: bool = True, callbacks: Sequence = (), verbose: bool = True) -> TrainResult:
     """Train DQN -> out_dir (default models/dqn); resumes from work_dir's checkpoint
-    (default <training.cache_dir>/dqn) when it matches the params hash."""
+    (default <training.cache_dir>/dqn) when it matches the params hash. `params`: a Params
+    or a params file."""
+    params = resolve_params(params)
     return run_training(spec(params), params, out_dir=out_dir, work_dir=work_dir,
                         resume=resume, callbacks=callbacks, verbose=verbose)

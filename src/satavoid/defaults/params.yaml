@@ -1,0 +1,266 @@
+# satavoid parameters. Validated on load by src/satavoid/config.py: unknown keys,
+# wrong types and out-of-range values are errors naming the key.
+seed: 20260101
+physics:
+  integrator: rk4
+  integration_step_s: 10.0
+  control_interval_s: 10.0
+  j2: true
+  sun: true
+  moon: true
+  ephemeris: builtin
+  ephemeris_grid_s: 1800.0
+  thrust_frame: rtn
+  max_thrust_mps2: 0.15
+  isp_s: 300.0
+tle:
+  base_url: https://celestrak.org/NORAD/elements/gp.php
+  groups:
+  - geo
+  - cosmos-2251-debris
+  - fengyun-1c-debris
+  - iridium-33-debris
+  - cosmos-1408-debris
+  timeout_s: 20.0
+  retries: 3
+  backoff_s: 2.0
+  min_refetch_interval_s: 7200.0
+  user_agent: satavoid/0.1 (research pipeline; collision-avoidance study)
+  offline: false
+  snapshot_dir: ../shared/data/celestrak-2024-12-03
+  snapshot_files:
+    geo: active.tle
+    cosmos-2251-debris: cosmos-2251-debris.tle
+    fengyun-1c-debris: fengyun-1c-debris.tle
+    iridium-33-debris: iridium-33-debris.tle
+    cosmos-1408-debris: cosmos-1408-debris.tle
+  synthetic_seed: 424242
+  synthetic_geo_count: 600
+  synthetic_debris_count: 200
+  synthetic_epoch_utc: '2024-12-03T00:00:00'
+  max_epoch_age_days: 60.0
+  max_epoch_ahead_days: 30.0
+  geo_mean_motion_rev_per_day:
+  - 0.9
+  - 1.1
+  geo_max_eccentricity: 0.1
+  geo_max_inclination_deg: 180.0
+  out_dir: data/raw/tle
+scenario:
+  source: synthetic
+  epoch_utc: '2024-12-03T00:00:00'
+  epoch_spread_days: 365.0
+  slot_longitude_deg:
+  - -180.0
+  - 180.0
+  agent_mass_kg: 1000.0
+  agent_fuel_kg: 300.0
+  sat_radius_m: 5.0
+  margin_m: 5.0
+  debris_radius_m: 50.0
+  max_debris: 100
+  n_debris:
+  - 10
+  - 40
+  background_range_m:
+  - 5000.0
+  - 200000.0
+  relative_speed_mps:
+  - 10.0
+  - 1500.0
+  background_clearance_m: 2000.0
+  collision:
+    probability: 1.0
+    guarantee: false
+    n_threats:
+    - 1
+    - 1
+    ttc_steps:
+    - 18
+    - 22
+    miss_fraction:
+    - 0.0
+    - 0.5
+    max_redraws: 50
+  train:
+    seed: 1001
+    episodes: 2000
+  validation:
+    seed: 2002
+    episodes: 100
+  eval:
+    seed: 3003
+    episodes: 1000
+  out_dir: data/blueprints
+env:
+  max_steps: 1000
+  observation: relative
+  obs_debris: 100
+  relative_slots: 8
+  station_keeping_tolerance_m: 50000.0
+  threat_horizon_s: 3600.0
+  position_scale_m: 100000.0
+  velocity_scale_mps: 1000.0
+  knowledge: perfect
+reward:
+  safety_buffer_m: 1000.0
+  soft_dv_budget_mps: 20.0
+  coast_threshold_mps: 0.005
+  large_burn_threshold_mps: 0.2
+  smooth_threshold_mps: 0.25
+  proximity_penalty: 0.00015
+  distance_cap_m: 8000.0
+  projected_cap_m: 15000.0
+  closing_weight: 0.5
+  projected_miss_of: threat
+  near_dv_scale: 0.6
+  cumulative_exponent: 1.3
+  milestone_every: 100
+  train:
+    collision_penalty: 1000.0
+    survival: 0.02
+    distance: 0.0002
+    coast_bonus: 0.05
+    dv_linear: 8.0
+    dv_quadratic: 0.8
+    large_burn: 4.0
+    smoothness: 0.008
+    cumulative: 0.3
+    projected_miss: 0.0002
+    milestone: 0.4
+  eval:
+    collision_penalty: 50.0
+    survival: 2.0
+    distance: 1.0
+    coast_bonus: 3.0
+    dv_linear: 0.5
+    dv_quadratic: 0.05
+    large_burn: 0.5
+    smoothness: 0.0005
+    cumulative: 0.02
+    projected_miss: 2.0
+    milestone: 10.0
+controllers:
+  rule_based:
+    alpha_d: 3.0
+    alpha_tau: 2.5
+    tau_crit_s: 240.0
+    beta: 0.35
+    trigger_distance_factor: 4.0
+  impulsive:
+    horizon_s: 600.0
+    clearance_factor: 2.0
+    min_time_s: 10.0
+  optimal:
+    clearance_factor: 1.0001
+    fd_step_mps: 0.001
+    max_iterations: 20
+    replan: false
+    replan_horizon_s: 600.0
+    bound_margin: 0.001
+training:
+  curriculum:
+  - name: basic
+    steps: 250000
+    collision_probability: 0.4
+    debris_radius_m: 25.0
+  - name: intermediate
+    steps: 350000
+    collision_probability: 0.6
+    debris_radius_m: 50.0
+  - name: advanced
+    steps: 400000
+    collision_probability: 1.0
+    debris_radius_m: 100.0
+  eval_every_steps: 20000
+  reward_scale: 0.01
+  validation_episodes: 50
+  torch_threads: 1
+  use_checkpoint: final
+  tensorboard: false
+  env_seed: null
+  checkpoint_every_steps: 100000
+  cache_dir: .cache/train
+  ppo:
+    total_timesteps: 1000000
+    n_envs: 8
+    net_arch:
+    - 256
+    - 256
+    - 128
+    n_steps: 2048
+    batch_size: 256
+    n_epochs: 10
+    learning_rate: 0.0003
+    ent_coef: 0.01
+    vf_coef: 0.5
+    max_grad_norm: 0.5
+    gamma: 0.995
+    gae_lambda: 0.95
+    clip_range: 0.2
+    target_kl: 0.01
+    log_std_init: -0.5
+    action_deadband: 0.05
+    max_episode_steps: 100
+    seed: 7
+  dqn:
+    total_timesteps: 1000000
+    n_envs: 8
+    net_arch:
+    - 64
+    - 64
+    a0: 1.0
+    learning_rate: 0.0003
+    buffer_size: 200000
+    learning_starts: 10000
+    batch_size: 256
+    gamma: 0.995
+    train_freq: 4
+    gradient_steps: 1
+    target_update_interval: 10000
+    exploration_fraction: 0.1
+    exploration_final_eps: 0.05
+    max_grad_norm: 0.5
+    max_episode_steps: null
+    seed: 11
+    log_every_steps: 10000
+evaluation:
+  controllers:
+  - ppo
+  - dqn
+  - rule_based
+  - impulsive
+  - no_action
+  - optimal
+  episodes: null
+  batch_size: 250
+  telemetry: true
+  row_group_rows: 200000
+  require_models: true
+  models_dir: models
+tracking:
+  tracking_uri: null
+  experiment_name: satavoid
+  timeout_s: 10.0
+report:
+  dpi: 150
+  sample_episodes: 3
+risk:
+  hbr_m: null
+  agent_class: owner_operator
+  debris_class: tle_debris
+  classes:
+    owner_operator:
+      sigma_position_rtn_m: [20.0, 100.0, 20.0]
+      sigma_velocity_rtn_mps: [0.002, 0.004, 0.002]
+      process_noise_mps2: 1.0e-09
+    tle_debris:
+      sigma_position_rtn_m: [200.0, 1000.0, 200.0]
+      sigma_velocity_rtn_mps: [0.02, 0.04, 0.02]
+      process_noise_mps2: 1.0e-08
+  stm_step_s: 100.0
+  cdm:
+    write: true
+    formats: [kvn, xml]
+    originator: SATAVOID
+    out_dir: data/cdm
