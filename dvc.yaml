@@ -6,6 +6,9 @@ stages:
     cmd: python pipeline/fetch_tle.py
     deps:
       - pipeline/fetch_tle.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/fileio.py
       - src/satavoid/astro/tle.py
       - src/satavoid/astro/celestrak.py
     params:
@@ -18,6 +21,8 @@ stages:
     cmd: python pipeline/build_blueprints.py
     deps:
       - pipeline/build_blueprints.py
+      - src/satavoid/cli.py
+      - src/satavoid/fileio.py
       - src/satavoid/config.py  # the manifest's params hash covers the code's defaults
       - src/satavoid/scenario
       - src/satavoid/astro
@@ -36,6 +41,13 @@ stages:
     cmd: python pipeline/train_ppo.py
     deps:
       - pipeline/train_ppo.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/risk
+      - src/satavoid/fileio.py
+      - src/satavoid/tracking.py
+      - src/satavoid/determinism.py
+      - src/satavoid/controllers/model_spec.py
       - src/satavoid/training
       - src/satavoid/env
       - src/satavoid/astro
@@ -56,6 +68,7 @@ stages:
       - training.reward_scale
       - training.env_seed
       - training.ppo
+      - risk
     outs:
       - models/ppo
 
@@ -63,6 +76,13 @@ stages:
     cmd: python pipeline/train_dqn.py
     deps:
       - pipeline/train_dqn.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/risk
+      - src/satavoid/fileio.py
+      - src/satavoid/tracking.py
+      - src/satavoid/determinism.py
+      - src/satavoid/controllers/model_spec.py
       - src/satavoid/training
       - src/satavoid/env
       - src/satavoid/astro
@@ -83,6 +103,7 @@ stages:
       - training.reward_scale
       - training.env_seed
       - training.dqn
+      - risk
     outs:
       - models/dqn
 
@@ -90,6 +111,12 @@ stages:
     cmd: python pipeline/evaluate.py
     deps:
       - pipeline/evaluate.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/risk
+      - src/satavoid/fileio.py
+      - src/satavoid/tracking.py
+      - src/satavoid/determinism.py
       - src/satavoid/evaluation
       - src/satavoid/controllers
       - src/satavoid/env
@@ -106,9 +133,12 @@ stages:
       - evaluation
       - training.dqn.a0
       - training.ppo.action_deadband
+      - risk
+      - scenario
     outs:
       - data/eval
       - data/telemetry
+      - data/cdm
     metrics:
       - reports/metrics.json:
           cache: false
@@ -117,6 +147,10 @@ stages:
     cmd: python pipeline/report.py
     deps:
       - pipeline/report.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/fileio.py
+      - src/satavoid/tracking.py
       - src/satavoid/reporting
       - reports/metrics.json
       - data/eval

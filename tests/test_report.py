@@ -14,7 +14,7 @@ import pytest
 from satavoid.reporting import figures, report, synthetic, tables
 from tests.conftest import make_params
 
-TABLES = ("performance", "terminations", "reward_components", "paper_comparison")
+TABLES = ("performance", "terminations", "reward_components", "risk", "paper_comparison")
 CONTROLLERS = ("ppo", "rule_based", "impulsive", "no_action", "optimal")  # no DQN
 
 

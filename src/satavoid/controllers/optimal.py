@@ -385,7 +385,7 @@ class OptimalController(Controller):
     # ------------------------------------------------------------------ re-planning
     def _screen(self, core) -> None:
         """Re-plan for objects newly on a collision course (linear screen, then propagate)."""
-        _, t_star, miss, _ = core.geometry()
+        _, t_star, miss, _ = core.truth_geometry()  # the oracle knows the truth
         done = np.array([core.steps[s] - self.start[s] >= len(self.sched[s])
                          for s in range(core.B)])
         hit = (core.mask & (miss < core.r_eff[:, None]) & (t_star > 2 * core.ctrl_s)

@@ -112,7 +112,7 @@ def top_threat_miss(d, t_star, miss, horizon_s: float) -> np.ndarray:
 
 class BatchedCore:
     def __init__(self, params: Params, batch_size: int, reward_set: str = "train",
-                 capacity: int | None = None):
+                 capacity: int | None = None, track_risk: bool = False):
         if batch_size < 1:
             raise ValueError("batch_size must be >= 1")
         if reward_set not in ("train", "eval"):
@@ -156,7 +156,16 @@ class BatchedCore:
         self.prev_closing = np.zeros(B)
         self.d_min_ep = np.full(B, np.inf)
         self.blueprints: list[Blueprint | None] = [None] * B
-        self._geom = None
+        self._geom = None  # truth geometry of the current state (reward, collisions)
+        self._obs_geom = None  # what controllers see (= the truth with perfect knowledge)
+        # env.knowledge: estimated: each debris' estimate minus truth (B, N, 6), from
+        # satavoid.env.knowledge; None with perfect knowledge
+        # track_risk: keep every object's covariance (satavoid.env.knowledge) for Pc, also
+        # with perfect knowledge (the evaluator's risk metrics)
+        self.estimated = params.env.knowledge == "estimated"
+        self.track_risk = bool(track_risk) or self.estimated
+        self.knowledge = None
+        self.est_offset = None
 
     # ------------------------------------------------------------------ loading
     def load(self, slots, blueprints: list[Blueprint]) -> None:
@@ -194,8 +203,16 @@ class BatchedCore:
         self.outcome[slots] = RUNNING
         self.prev_action[slots] = 0.0
         self.d_min_ep[slots] = np.inf
-        self._geom = None
-        _, _, _, closing = self.geometry()
+        if self.track_risk:
+            from satavoid.env.knowledge import CoreKnowledge
+
+            if self.knowledge is None:
+                self.knowledge = CoreKnowledge(self)
+            self.knowledge.load(slots)
+            if self.estimated:
+                self.est_offset = self.knowledge.offsets(self.t)
+        self._geom = self._obs_geom = None
+        _, _, _, closing = self.truth_geometry()
         self.prev_closing[slots] = self._nearest_closing(closing)[slots]
 
     # ------------------------------------------------------------------ views
@@ -227,28 +244,64 @@ class BatchedCore:
     def active(self) -> np.ndarray:
         return self.outcome == RUNNING
 
-    def relative(self) -> tuple[np.ndarray, np.ndarray]:
-        """Debris minus agent position and velocity, (B, N, 3)."""
+    @property
+    def observed_debris_r(self) -> np.ndarray:
+        """Debris positions as a controller knows them (estimates with env.knowledge:
+        estimated, else the truth)."""
+        if self.est_offset is None:
+            return self.debris_r
+        return self.debris_r + self.est_offset[..., :3]
+
+    @property
+    def observed_debris_v(self) -> np.ndarray:
+        if self.est_offset is None:
+            return self.debris_v
+        return self.debris_v + self.est_offset[..., 3:]
+
+    def true_relative(self) -> tuple[np.ndarray, np.ndarray]:
+        """Debris minus agent position and velocity, (B, N, 3), the truth."""
         rel_r = np.empty((self.B, self.N, 3))
         rel_v = np.empty((self.B, self.N, 3))
         _relative_kernel(self.r, self.v, rel_r, rel_v)
         return rel_r, rel_v
 
+    def relative(self) -> tuple[np.ndarray, np.ndarray]:
+        """Debris minus agent, (B, N, 3), as a controller knows it: the truth with perfect
+        knowledge, the debris' estimates with env.knowledge: estimated."""
+        rel_r, rel_v = self.true_relative()
+        if self.est_offset is not None:
+            rel_r += self.est_offset[..., :3]
+            rel_v += self.est_offset[..., 3:]
+        return rel_r, rel_v
+
     def geometry(self):
-        """(d, t_star, miss, closing) per debris for the current state (see threat_geometry)."""
+        """(d, t_star, miss, closing) per debris as a controller sees it (threat_geometry)."""
         return self.geometry_full()[2:]
 
     def geometry_full(self):
-        """(rel_r, rel_v, d, t_star, miss, closing), computed once per state: step() and
-        load() are the only mutators and drop the cached value."""
-        if self._geom is None:
+        """(rel_r, rel_v, d, t_star, miss, closing) as a controller sees it, computed once per
+        state (step() and load() drop the cached value); the truth with perfect knowledge."""
+        if self.est_offset is None:
+            return self.truth_geometry_full()
+        if self._obs_geom is None:
             rel_r, rel_v = self.relative()
+            self._obs_geom = (rel_r, rel_v, *threat_geometry(rel_r, rel_v, self.mask))
+        return self._obs_geom
+
+    def truth_geometry(self):
+        return self.truth_geometry_full()[2:]
+
+    def truth_geometry_full(self):
+        """(rel_r, rel_v, d, t_star, miss, closing) of the truth: what the reward, the
+        collision check and the metrics use, whatever the controller knows."""
+        if self._geom is None:
+            rel_r, rel_v = self.true_relative()
             self._geom = (rel_r, rel_v, *threat_geometry(rel_r, rel_v, self.mask))
         return self._geom
 
     def _nearest_closing(self, closing, d=None):
         if d is None:
-            d, _, _, _ = self.geometry()
+            d, _, _, _ = self.truth_geometry()
         return closing[np.arange(self.B), np.argmin(d, axis=1)]
 
     def offset_rtn(self) -> np.ndarray:
@@ -278,23 +331,26 @@ class BatchedCore:
         v_flat = self.v.reshape(-1, 3)
         d_t = np.full(self.B, np.inf)  # closest approach to any debris during the step
         t_sub = self.t.copy()
-        p1, w1 = self.relative()
+        p1, w1 = self.true_relative()
         for _ in range(self.substeps):
             p0, w0 = p1, w1
             D.advance(r_flat, v_flat, self.owner, t_sub, acc_flat, self.dt_s, self.tables,
                       self.grid_s, self.fm, self.method)
-            p1, w1 = self.relative()
+            p1, w1 = self.true_relative()
             D.episode_min_distance(p0, w0, p1, w1, self.mask, self.dt_s, d_t)
             t_sub = np.where(active, t_sub + self.dt_s, t_sub)
-        self._geom = (p1, w1, *threat_geometry(p1, w1, self.mask))  # the new state's
+        self._geom = (p1, w1, *threat_geometry(p1, w1, self.mask))  # the new state's truth
+        self._obs_geom = None
         self.t = t_sub
+        if self.estimated:
+            self.est_offset = self.knowledge.offsets(self.t)
         self.steps = self.steps + active
         self.mass = self.mass - used
         self.fuel = np.maximum(self.fuel - used, 0.0)
         self.dv_cum = self.dv_cum + dv
 
         collided = active & (d_t < self.r_eff)
-        d_now, t_star, miss, closing = self.geometry()
+        d_now, t_star, miss, closing = self.truth_geometry()
         nearest = np.argmin(d_now, axis=1)
         rows = np.arange(self.B)
         has = np.isfinite(d_now[rows, nearest])

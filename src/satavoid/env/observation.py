@@ -115,7 +115,7 @@ def observe_f64(core) -> np.ndarray:
         out[:, 0:3] = core.agent_r / C.R_GEO_M
         out[:, 3:6] = core.agent_v / V_GEO_MPS
         out[:, 6] = fuel_frac
-        deb = np.where(core.mask[..., None], core.debris_r / C.R_GEO_M, 0.0)
+        deb = np.where(core.mask[..., None], core.observed_debris_r / C.R_GEO_M, 0.0)
         out[:, 7:7 + 3 * core.N] = deb.reshape(B, -1)
         return out
 

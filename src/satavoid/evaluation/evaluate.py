@@ -16,6 +16,7 @@ import pandas as pd
 
 from satavoid.config import Params
 from satavoid.evaluation.metrics import metrics_from_episodes, write_metrics
+from satavoid.evaluation.risk_eval import pc_initial, threat_encounters, write_cdms
 from satavoid.evaluation.runner import run_controller
 from satavoid.evaluation.telemetry import TelemetryWriter
 from satavoid.fileio import atomic_write_text, fix_modes, remove_path, remove_stale, replace_path
@@ -59,6 +60,7 @@ def run(
     metrics_path: str | Path = "reports/metrics.json",
     episodes_path: str | Path = "data/eval/episodes.parquet",
     telemetry_dir: str | Path = "data/telemetry",
+    cdm_dir: str | Path | None = None,
     log_mlflow: bool = True,
     progress: bool = True,
 ) -> dict:
@@ -66,12 +68,13 @@ def run(
     metrics_path, episodes_path, telemetry_dir = (params.path(metrics_path),
                                                   params.path(episodes_path),
                                                   params.path(telemetry_dir))
+    cdm_dir = params.path(cdm_dir if cdm_dir is not None else params.risk.cdm.out_dir)
     run_file = params.path(EVAL_RUN_FILE)
     # the previous run's pointer goes first: a report must never attach to an old run
     run_file.unlink(missing_ok=True)
     if log_mlflow:
         check_tracking(params)  # before any output changes, within tracking.timeout_s
-    remove_stale(metrics_path, episodes_path, telemetry_dir, run_file)
+    remove_stale(metrics_path, episodes_path, telemetry_dir, run_file, cdm_dir)
     bps = load_split(params, "eval", blueprint_dir, limit=ev.episodes)
     if not bps:
         raise ValueError("the eval split is empty")
@@ -86,6 +89,11 @@ def run(
     t0 = time.perf_counter()
     bounds = np.asarray(dv_bounds(params, bps), dtype=float)
     print(f"dv bounds for {len(bps)} episodes in {time.perf_counter() - t0:.1f} s")
+    t0 = time.perf_counter()
+    encounters = threat_encounters(params, bps)
+    pc0 = pc_initial(encounters, len(bps))
+    print(f"{len(encounters)} threat conjunctions, no-action Pc in "
+          f"{time.perf_counter() - t0:.1f} s")
 
     tel_tmp = telemetry_dir.with_name(telemetry_dir.name + ".tmp")
     shutil.rmtree(tel_tmp, ignore_errors=True)
@@ -100,7 +108,7 @@ def run(
         t0 = time.perf_counter()
         try:
             df = run_controller(params, ctrl, bps, batch_size=ev.batch_size, telemetry=writer,
-                                dv_bounds=bounds, progress=bar)
+                                dv_bounds=bounds, pc_initial=pc0, progress=bar)
         finally:
             if writer is not None:
                 writer.close()
@@ -123,6 +131,12 @@ def run(
         remove_path(telemetry_dir)  # no telemetry of another run left beside these metrics
     fix_modes(ep_tmp)
     replace_path(ep_tmp, episodes_path)
+    if params.risk.cdm.write:
+        n_cdm = len(write_cdms(params, bps, encounters, cdm_dir))
+        print(f"{n_cdm} CDMs ({', '.join(params.risk.cdm.formats)}) -> {cdm_dir}")
+    else:
+        remove_path(cdm_dir)
+        cdm_dir.mkdir(parents=True)  # the DVC out exists, empty: risk.cdm.write is false
     replace_path(met_tmp, metrics_path)
     for name, secs in timings.items():
         m = metrics[name]

@@ -2,6 +2,9 @@
 
 success_rate is the paper's Table 1 sense: the share of episodes WITHOUT a collision
 (success + fuel_depleted + timeout); the four outcomes are counted in `terminations`.
+mission_success_rate is the operator's: the share of episodes whose outcome is `success` (no
+collision, inside env.station_keeping_tolerance_m at the end, fuel left), with its Wilson
+interval; it leads the report.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from satavoid.env.reward import COMPONENTS
+from satavoid.fileio import atomic_write_text
 
 TERMINATIONS = ("success", "collision", "fuel_depleted", "timeout")
 CONTROLLER_ORDER = ("ppo", "dqn", "rule_based", "impulsive", "no_action", "optimal")
@@ -30,11 +34,12 @@ def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tup
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
-def _r(x: float) -> float:
-    """Round for a stable JSON text (12 significant digits)."""
+def _r(x: float) -> float | None:
+    """Round for a stable JSON text (12 significant digits); NaN and infinities (a mean over
+    no episode, an episode with no object) become null: they are not JSON."""
     x = float(x)
     if not math.isfinite(x):
-        return x
+        return None
     return float(f"{x:.12g}")
 
 
@@ -45,6 +50,10 @@ def controller_metrics(df: pd.DataFrame) -> dict:
     collisions = term["collision"]
     ok = n - collisions
     lo, hi = wilson_interval(ok, n)
+    # what an operator calls success: no collision, inside the station-keeping tolerance at
+    # the end, fuel left: the outcome `success` (timeouts drifted out, fuel_depleted ran dry)
+    mission = term["success"]
+    m_lo, m_hi = wilson_interval(mission, n)
     comps = {c: _r(df[f"r_{c}"].mean()) for c in COMPONENTS}
     comps["total"] = _r(df["reward"].mean())
     succ = df[df["success"]]
@@ -58,6 +67,8 @@ def controller_metrics(df: pd.DataFrame) -> dict:
         eff = float(np.nanmean(ratio))
     return {
         "episodes": n,
+        "mission_success_rate": _r(mission / n) if n else 0.0,
+        "mission_success_rate_ci95": [_r(m_lo), _r(m_hi)],
         "success_rate": _r(ok / n) if n else 0.0,
         "success_rate_ci95": [_r(lo), _r(hi)],
         "collision_rate": _r(collisions / n) if n else 0.0,
@@ -71,7 +82,23 @@ def controller_metrics(df: pd.DataFrame) -> dict:
         "reward_components": comps,
         "dv_bound_mps_mean": _r(np.nanmean(bound)) if np.isfinite(bound).any() else None,
         "dv_efficiency": _r(eff) if math.isfinite(eff) else None,
+        **_risk_metrics(df),
     }
+
+
+def _risk_metrics(df: pd.DataFrame) -> dict:
+    """Collision probability (satavoid.evaluation.risk_eval): the no-action Pc of the planned
+    threats at the first decision (pc_initial), the Pc of the flown trajectory (pc_final),
+    and the summed residual risk (expected collisions by Pc)."""
+    out: dict = {}
+    for col in ("pc_initial", "pc_final"):
+        x = df[col].to_numpy(float) if col in df else np.full(len(df), np.nan)
+        ok = np.isfinite(x)
+        out[f"{col}_mean"] = _r(x[ok].mean()) if ok.any() else None
+        out[f"{col}_max"] = _r(x[ok].max()) if ok.any() else None
+    x = df["pc_final"].to_numpy(float) if "pc_final" in df else np.full(len(df), np.nan)
+    out["residual_risk_sum"] = _r(x[np.isfinite(x)].sum()) if np.isfinite(x).any() else None
+    return out
 
 
 def metrics_from_episodes(episodes: pd.DataFrame) -> dict:
@@ -84,8 +111,6 @@ def metrics_from_episodes(episodes: pd.DataFrame) -> dict:
 
 
 def write_metrics(metrics: dict, path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(metrics, indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
+    """metrics.json, atomically; a NaN or infinity anywhere is an error (not JSON)."""
+    atomic_write_text(path, json.dumps(metrics, indent=2, sort_keys=False, allow_nan=False)
+                      + "\n")

@@ -21,6 +21,7 @@ COLUMNS = (
      "debris_x_m", "debris_y_m", "debris_z_m", "offset_r_m", "offset_t_m", "offset_n_m",
      "reward"]
     + [f"r_{c}" for c in COMPONENTS]
+    + ["pc_top"]  # the top threat's Pc (satavoid.evaluation.risk_eval)
 )
 
 

@@ -206,6 +206,8 @@ def _float(x: Any) -> float:
 
 PERFORMANCE_COLUMNS = (
     Column("episodes", "Episodes", "count"),
+    Column("mission_success_rate", "Mission success", "rate"),
+    Column("mission_success_rate_ci95", "Mission 95% CI", "ci"),
     Column("collision_rate", "Collision rate", "rate"),
     Column("collisions", "Collisions", "count"),
     Column("success_rate", "Success rate", "rate"),
@@ -226,25 +228,31 @@ def performance_table(metrics: Mapping[str, Mapping[str, Any]]) -> Table:
         m = metrics[key]
         ci = m.get("success_rate_ci95") or [None, None]
         row: dict[str, Any] = {"controller": key, "name": display_name(key)}
+        mci = m.get("mission_success_rate_ci95") or [None, None]
         for c in PERFORMANCE_COLUMNS:
             if c.key == "success_rate_ci95":
                 row["success_rate_ci95_lo"] = _float(ci[0])
                 row["success_rate_ci95_hi"] = _float(ci[1])
+            elif c.key == "mission_success_rate_ci95":
+                row["mission_success_rate_ci95_lo"] = _float(mci[0])
+                row["mission_success_rate_ci95_hi"] = _float(mci[1])
             elif c.kind == "count":
                 v = m.get(c.key)
                 row[c.key] = None if v is None else int(v)
             else:
                 row[c.key] = _float(m.get(c.key))
         rows.append(row)
-    raw = pd.DataFrame(rows, columns=["controller", "name", "episodes", "collision_rate",
+    raw = pd.DataFrame(rows, columns=["controller", "name", "episodes", "mission_success_rate",
+                                      "mission_success_rate_ci95_lo",
+                                      "mission_success_rate_ci95_hi", "collision_rate",
                                       "collisions", "success_rate", "success_rate_ci95_lo",
                                       "success_rate_ci95_hi", "avg_reward", "avg_steps",
                                       "avg_delta_v_mps", "avg_min_distance_m", "fuel_used_kg",
                                       "dv_bound_mps_mean", "dv_efficiency"])
 
     def cell(row: pd.Series, col: Column, fmt: str) -> str:
-        v: Any = row[col.key] if col.key != "success_rate_ci95" else (
-            row["success_rate_ci95_lo"], row["success_rate_ci95_hi"])
+        v: Any = (row[col.key] if col.kind != "ci" else
+                  (row[f"{col.key}_lo"], row[f"{col.key}_hi"]))
         return fmt_md(v, col.kind) if fmt == "md" else fmt_tex(v, col.kind)
 
     return Table(
@@ -253,7 +261,9 @@ def performance_table(metrics: Mapping[str, Mapping[str, Any]]) -> Table:
         raw=raw,
         columns=PERFORMANCE_COLUMNS,
         cell=cell,
-        notes=[SUCCESS_NOTE + " 95% CI: Wilson score interval.",
+        notes=["Mission success = no collision, inside the station-keeping tolerance at "
+               "the end and fuel left (the outcome `success`): what an operator counts. "
+               + SUCCESS_NOTE + " 95% CI: Wilson score interval.",
                "Δv bound: per-episode lower bound on the delta-v needed to clear r_eff; "
                "Δv efficiency: mean of bound / Δv over successful episodes (1 = optimal)."],
     )
@@ -381,6 +391,34 @@ def paper_comparison_table(metrics: Mapping[str, Mapping[str, Any]]) -> Table:
                  raw=raw, columns=columns, cell=cell, notes=notes)
 
 
+RISK_COLUMNS = (
+    Column("pc_initial_mean", "Pc no action (mean)", "sci"),
+    Column("pc_final_mean", "Pc flown (mean)", "sci"),
+    Column("pc_final_max", "Pc flown (max)", "sci"),
+    Column("residual_risk_sum", "Residual risk (sum of Pc)", "sci"),
+)
+
+
+def risk_table(metrics: Mapping[str, Mapping[str, Any]]) -> Table:
+    rows = []
+    for key in order_controllers(metrics):
+        m = metrics[key]
+        rows.append({"controller": key, "name": display_name(key),
+                     **{c.key: _float(m.get(c.key)) for c in RISK_COLUMNS}})
+    raw = pd.DataFrame(rows, columns=["controller", "name"] + [c.key for c in RISK_COLUMNS])
+    return Table(
+        name="risk",
+        title="Collision probability (2-D Pc, Foster) of the planned and the flown trajectories",
+        raw=raw,
+        columns=RISK_COLUMNS,
+        notes=["Pc no action: the planned threats' Pc at the first decision; Pc flown: the Pc "
+               "of the trajectory the controller flew, at each object's closest approach, with "
+               "the propagated covariances (risk.classes; docs/risk.md); residual risk: the "
+               "sum of the flown Pc over the episodes (expected collisions)."],
+    )
+
+
 def build_tables(metrics: Mapping[str, Mapping[str, Any]]) -> list[Table]:
     return [performance_table(metrics), terminations_table(metrics),
-            reward_components_table(metrics), paper_comparison_table(metrics)]
+            reward_components_table(metrics), risk_table(metrics),
+            paper_comparison_table(metrics)]
