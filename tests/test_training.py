@@ -354,3 +354,14 @@ def test_training_episodes_are_truncated_at_max_episode_steps(workspace):
     for info in infos:
         assert info["TimeLimit.truncated"] is True and info["episode"]["l"] == 8
         assert info["terminal_observation"].shape == obs.shape[1:]
+
+
+def test_training_shows_a_progress_bar(tmp_path, capsys, monkeypatch):
+    """verbose training draws one bar over the budget (steps, rate, ETA), validation lines
+    above it."""
+    monkeypatch.chdir(tmp_path)
+    params = tiny_params(tmp_path)
+    ppo.train(params, out_dir=tmp_path / "out", work_dir=tmp_path / "w", verbose=True)
+    cap = capsys.readouterr()
+    assert "train[ppo]" in cap.err and "100%" in cap.err and "step/s" in cap.err
+    assert "val success=" in cap.out  # the validation lines print above the bar

@@ -429,3 +429,24 @@ def test_code_run_outside_the_repo_root_uses_it():
     assert params.root == REPO_ROOT
     assert params.path("data/blueprints") == REPO_ROOT / "data" / "blueprints"
     assert params.path("/abs/x") == Path("/abs/x")
+
+
+def test_metrics_json_holds_no_nan_or_infinity(tmp_path):
+    """An episode with no object (min distance inf) or no bound (NaN) is null, not
+    -Infinity/NaN (which are not JSON and broke readers)."""
+    import pandas as pd
+
+    from satavoid.env.reward import COMPONENTS
+    from satavoid.evaluation.metrics import metrics_from_episodes, write_metrics
+
+    row = {"controller": "no_action", "episode": 0, "blueprint_id": "eval-00000", "seed": 3,
+           "outcome": "success", "success": True, "steps": 10, "reward": 1.0,
+           "delta_v_mps": 0.0, "min_distance_m": float("inf"), "fuel_used_kg": 0.0,
+           "collision_step": -1, "dv_bound_mps": float("nan"), "pc_initial": float("nan"),
+           "pc_final": 0.0, **{f"r_{c}": 0.0 for c in COMPONENTS}}
+    m = metrics_from_episodes(pd.DataFrame([row]))
+    write_metrics(m, tmp_path / "metrics.json")
+    text = (tmp_path / "metrics.json").read_text()
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+    assert m["no_action"]["avg_min_distance_m"] is None
+    assert m["no_action"]["mission_success_rate"] == 1.0

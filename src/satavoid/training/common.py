@@ -59,16 +59,16 @@ are all written: models/<algo>/ never mixes two runs nor holds a half-written mo
 run that fails (tracking store unusable, checked first with a time limit; interrupted;
 crashed) leaves the previous model in place. Each zip carries its observation/action spec
 (satavoid.controllers.model_spec), checked whenever the model is loaded for evaluation.
+
+The pieces live in their own modules: `seeding`, `curriculum`, `validation`, `callbacks`
+(MLflow sink, curriculum / progress / validation / checkpoint callbacks), `resume`
+(checkpoint state); this module is the driver and re-exports their public names.
 """
 
 from __future__ import annotations
 
-import io
-import json
-import math
 import os
 import pickle
-import random
 import shutil
 import time
 from collections.abc import Callable, Sequence
@@ -76,15 +76,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-import torch
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 
-from satavoid.config import CurriculumStage, Params
-from satavoid.controllers.learned import action_head, policy_actions
-from satavoid.determinism import deterministic_torch
-from satavoid.env.core import COLLISION, BatchedCore
-from satavoid.env.observation import observe
+from satavoid.config import Params
 from satavoid.env.vec_env import SatAvoidVecEnv
 from satavoid.fileio import (
     atomic_copy,
@@ -95,469 +89,36 @@ from satavoid.fileio import (
     replace_path,
     write_csv,
 )
-from satavoid.scenario.generator import ScenarioGenerator, Stage
+from satavoid.training.callbacks import (  # noqa: F401 (re-exported: the public names)
+    PROGRESS_COLUMNS,
+    BarCallback,
+    CheckpointCallback,
+    CurriculumCallback,
+    MetricSink,
+    ProgressCallback,
+    ValidationCallback,
+)
+from satavoid.training.curriculum import Curriculum, Phase  # noqa: F401
+from satavoid.training.resume import (  # noqa: F401
+    LATEST,
+    atomic_save_model,
+    find_checkpoint,
+    load_replay_buffer,
+    restore_rng_state,
+    restore_vecenv_state,
+    rng_state,
+    save_replay_buffer,
+    vecenv_state,
+)
+from satavoid.training.seeding import env_seed, seed_everything, training_env_params  # noqa: F401
+from satavoid.training.validation import (  # noqa: F401
+    VALIDATION_COLUMNS,
+    Validator,
+    validation_blueprints,
+)
 
-PROGRESS_COLUMNS = ("timesteps", "stage", "ep_rew_mean", "collision_rate", "dv_mean_mps")
-VALIDATION_COLUMNS = ("timesteps", "stage", "success_rate", "avg_delta_v_mps", "avg_reward")
 OUT_FILES = ("model.zip", "selected.json", "final.zip", "best.zip", "progress.csv",
              "validation.csv")
-LATEST = "latest.json"
-
-
-# --------------------------------------------------------------------------- seeding
-def seed_everything(seed: int, torch_threads: int = 1) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)  # noqa: NPY002 (SB3 samples from the global RNG)
-    torch.manual_seed(seed)
-    deterministic_torch(torch_threads)
-
-
-def env_seed(params: Params) -> int:
-    s = params.training.env_seed
-    return int(s) if s is not None else int(params.scenario.train.seed)
-
-
-def training_env_params(params: Params, algo: str) -> Params:
-    """Params of `algo`'s training envs: env.max_steps replaced by its training episode
-    length (Params.training_episode_steps)."""
-    n = params.training_episode_steps(algo)
-    if n == params.env.max_steps:
-        return params
-    return params.model_copy(update={"env": params.env.model_copy(update={"max_steps": n})})
-
-
-def atomic_save_model(model, path: str | Path) -> None:
-    """model.save into memory, then one atomic write: readers see the old file or the new."""
-    buf = io.BytesIO()
-    model.save(buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _mean(x: Sequence[float]) -> float:
-    return float(np.mean(x)) if len(x) else math.nan
-
-
-# --------------------------------------------------------------------------- curriculum
-@dataclass(frozen=True)
-class Phase:
-    index: int
-    name: str
-    start: int
-    end: int | None  # None: on to the end of training
-    stage: Stage | None  # None: the scenario's own values (no curriculum)
-
-
-class Curriculum:
-    """training.curriculum as a schedule by step count (see the module docstring)."""
-
-    def __init__(self, stages: Sequence[CurriculumStage], default_name: str = "train"):
-        phases: list[Phase] = []
-        start = 0
-        for i, st in enumerate(stages):
-            last = i == len(stages) - 1
-            phases.append(Phase(
-                index=i, name=st.name, start=start, end=None if last else start + st.steps,
-                stage=Stage(name=st.name, collision_probability=st.collision_probability,
-                            debris_radius_m=st.debris_radius_m),
-            ))
-            start += st.steps
-        if not phases:
-            phases.append(Phase(index=0, name=default_name, start=0, end=None, stage=None))
-        self.phases = tuple(phases)
-
-    def index_at(self, timesteps: int) -> int:
-        for ph in reversed(self.phases):
-            if timesteps >= ph.start:
-                return ph.index
-        return 0
-
-    def phase_at(self, timesteps: int) -> Phase:
-        return self.phases[self.index_at(timesteps)]
-
-
-# --------------------------------------------------------------------------- MLflow
-class MetricSink:
-    """MLflow time series (step = timesteps), remembered so a resumed run can re-log them."""
-
-    def __init__(self) -> None:
-        self.history: list[tuple[int, dict[str, float]]] = []
-
-    def log(self, step: int, metrics: dict[str, Any]) -> None:
-        import mlflow
-
-        clean = {}
-        for k, v in metrics.items():
-            try:
-                f = float(v)
-            except (TypeError, ValueError):
-                continue
-            if math.isfinite(f):
-                clean[k] = f
-        if not clean:
-            return
-        self.history.append((int(step), clean))
-        mlflow.log_metrics(clean, step=int(step))
-
-    def replay(self) -> None:
-        """Log the remembered history into the active run (after a resume)."""
-        import mlflow
-        from mlflow.entities import Metric
-
-        run = mlflow.active_run()
-        if run is None or not self.history:
-            return
-        now = int(time.time() * 1000)
-        metrics = [Metric(k, v, now, step) for step, m in self.history for k, v in m.items()]
-        client = mlflow.MlflowClient()
-        for i in range(0, len(metrics), 1000):
-            client.log_batch(run.info.run_id, metrics=metrics[i:i + 1000])
-
-
-# --------------------------------------------------------------------------- validation
-_BLUEPRINTS: dict[tuple[str, int], list] = {}
-
-
-def validation_blueprints(params: Params, episodes: int) -> list:
-    """The first `episodes` blueprints of the validation split (cached per params)."""
-    key = (params.hash(), int(episodes))
-    if key not in _BLUEPRINTS:
-        _BLUEPRINTS[key] = ScenarioGenerator(params).build_split("validation", int(episodes))
-    return _BLUEPRINTS[key]
-
-
-class Validator:
-    """Deterministic batched validation of a model on the validation split (eval reward)."""
-
-    def __init__(self, params: Params, episodes: int, algo: str):
-        self.params = params
-        self.blueprints = validation_blueprints(params, episodes)
-        self.head = action_head(params, algo)
-        self.core = BatchedCore(params, len(self.blueprints), "eval")
-
-    def actions(self, model, obs: np.ndarray) -> np.ndarray:
-        return policy_actions(model, self.head, obs)
-
-    def run(self, model) -> dict[str, float]:
-        core = self.core
-        n = core.B
-        core.load(np.arange(n), self.blueprints)
-        ret = np.zeros(n)
-        for _ in range(self.params.env.max_steps):
-            if not core.active.any():
-                break
-            res = core.step(self.actions(model, observe(core)))
-            ret += res.reward  # zero for the episodes already over
-        success = core.outcome != COLLISION
-        return {
-            "success_rate": float(success.mean()),
-            "avg_delta_v_mps": float(core.dv_cum.mean()),
-            "avg_reward": float(ret.mean()),
-            "collisions": int((~success).sum()),
-            "episodes": int(n),
-        }
-
-
-def _better(row: dict, best: dict | None) -> bool:
-    if best is None:
-        return True
-    return ((row["success_rate"], -row["avg_delta_v_mps"])
-            > (best["success_rate"], -best["avg_delta_v_mps"]))
-
-
-# --------------------------------------------------------------------------- callbacks
-class _StatefulCallback(BaseCallback):
-    _state_keys: tuple[str, ...] = ()
-
-    def state_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self._state_keys}
-
-    def load_state_dict(self, state: dict) -> None:
-        for k in self._state_keys:
-            setattr(self, k, state[k])
-
-    def _on_step(self) -> bool:
-        return True
-
-
-class CurriculumCallback(_StatefulCallback):
-    """Sets the env's stage from the step count (deterministic; see `Curriculum`)."""
-
-    _state_keys = ("index", "switches")
-
-    def __init__(self, curriculum: Curriculum, env: SatAvoidVecEnv,
-                 sink: MetricSink | None = None):
-        super().__init__()
-        self.curriculum = curriculum
-        self.env = env
-        self.sink = sink
-        self.index = -1
-        self.switches: list[dict] = []
-
-    @property
-    def phase(self) -> Phase:
-        return self.curriculum.phases[max(self.index, 0)]
-
-    def apply(self, timesteps: int) -> None:
-        idx = self.curriculum.index_at(timesteps)
-        if idx == self.index:
-            return
-        ph = self.curriculum.phases[idx]
-        if ph.stage is not None:
-            self.env.set_stage(ph.stage)
-        self.index = idx
-        self.switches.append({"timesteps": int(timesteps), "index": idx, "name": ph.name})
-        if self.sink is not None:
-            self.sink.log(timesteps, {"curriculum/stage_index": idx})
-
-    def _on_training_start(self) -> None:
-        self.apply(self.model.num_timesteps)
-
-    def _on_step(self) -> bool:
-        self.apply(self.model.num_timesteps)
-        return True
-
-
-class ProgressCallback(_StatefulCallback):
-    """Episode statistics and SB3 losses -> MLflow and progress.csv rows."""
-
-    _state_keys = ("rows", "window", "next_log", "next_loss", "last_updates")
-
-    def __init__(self, sink: MetricSink, curriculum_cb: CurriculumCallback,
-                 log_every: int | None, label: str = "", verbose_print: bool = False):
-        super().__init__()
-        self.sink = sink
-        self.curriculum_cb = curriculum_cb
-        self.log_every = log_every  # None: one row per rollout (on-policy)
-        self.rows: list[dict] = []
-        self.window: dict[str, list] = {"r": [], "collided": [], "dv": []}
-        self.next_log = log_every or 0
-        self.next_loss = 0
-        self.last_updates = 0
-        self.label = label
-        self.verbose_print = verbose_print
-        self._t0 = time.perf_counter()
-        self._ts0: int | None = None
-
-    def _on_training_start(self) -> None:
-        self._t0 = time.perf_counter()
-        self._ts0 = self.model.num_timesteps
-
-    def _on_step(self) -> bool:
-        for info in self.locals["infos"]:
-            ep = info.get("episode")
-            if ep is not None:
-                self.window["r"].append(float(ep["r"]))
-                self.window["collided"].append(bool(info.get("collided", False)))
-                self.window["dv"].append(float(info.get("delta_v_cum_mps", math.nan)))
-        if self.log_every and self.model.num_timesteps >= self.next_log:
-            self.row()
-            while self.next_log <= self.model.num_timesteps:
-                self.next_log += self.log_every
-        return True
-
-    def _on_rollout_end(self) -> None:
-        if self.log_every is None:
-            self.row()
-
-    def _on_rollout_start(self) -> None:
-        self.losses()
-
-    def _on_training_end(self) -> None:
-        self.losses(force=True)
-        t = self.model.num_timesteps
-        if self.log_every and (not self.rows or self.rows[-1]["timesteps"] < t):
-            self.row()
-
-    def losses(self, force: bool = False) -> None:
-        n = int(getattr(self.model, "_n_updates", 0))
-        if n == self.last_updates:
-            return
-        t = self.model.num_timesteps
-        if self.log_every and not force and t < self.next_loss:
-            return
-        self.last_updates = n
-        if self.log_every:
-            self.next_loss = t + self.log_every
-        vals = {k: v for k, v in self.model.logger.name_to_value.items()
-                if k.startswith("train/")}
-        self.sink.log(t, vals)
-
-    def row(self) -> None:
-        t = int(self.model.num_timesteps)
-        w = self.window
-        row = {
-            "timesteps": t,
-            "stage": self.curriculum_cb.phase.name,
-            "ep_rew_mean": _mean(w["r"]),
-            "collision_rate": _mean([float(c) for c in w["collided"]]),
-            "dv_mean_mps": _mean(w["dv"]),
-        }
-        self.rows.append(row)
-        elapsed = max(time.perf_counter() - self._t0, 1e-9)
-        extra = {
-            "train/ep_rew_mean": row["ep_rew_mean"],
-            "train/collision_rate": row["collision_rate"],
-            "train/dv_mean_mps": row["dv_mean_mps"],
-            "train/episodes": len(w["r"]),
-            "curriculum/stage_index": self.curriculum_cb.phase.index,
-            "time/fps": (t - (self._ts0 or 0)) / elapsed,
-        }
-        if hasattr(self.model, "exploration_rate"):
-            extra["rollout/exploration_rate"] = self.model.exploration_rate
-        self.sink.log(t, extra)
-        self.window = {"r": [], "collided": [], "dv": []}
-
-
-class ValidationCallback(_StatefulCallback):
-    """Periodic deterministic validation; keeps the best checkpoint (atomic save)."""
-
-    _state_keys = ("rows", "best", "next_eval")
-
-    def __init__(self, validator: Validator, every: int, best_path: Path, sink: MetricSink,
-                 curriculum_cb: CurriculumCallback, label: str = "", verbose_print: bool = True):
-        super().__init__()
-        self.validator = validator
-        self.every = int(every)
-        self.best_path = Path(best_path)
-        self.sink = sink
-        self.curriculum_cb = curriculum_cb
-        self.rows: list[dict] = []
-        self.best: dict | None = None
-        self.next_eval = self.every
-        self.label = label
-        self.verbose_print = verbose_print
-        self._t0 = time.perf_counter()
-
-    def _on_step(self) -> bool:
-        t = self.model.num_timesteps
-        if t >= self.next_eval:
-            while self.next_eval <= t:
-                self.next_eval += self.every
-            self.evaluate(self.model, t)
-        return True
-
-    def evaluate(self, model, timesteps: int) -> dict:
-        t0 = time.perf_counter()
-        m = self.validator.run(model)
-        row = {"timesteps": int(timesteps), "stage": self.curriculum_cb.phase.name,
-               "success_rate": m["success_rate"], "avg_delta_v_mps": m["avg_delta_v_mps"],
-               "avg_reward": m["avg_reward"]}
-        self.rows.append(row)
-        metrics = {f"val/{k}": row[k] for k in VALIDATION_COLUMNS[2:]}
-        if _better(row, self.best):
-            atomic_save_model(model, self.best_path)
-            self.best = dict(row)
-        metrics["val/best_success_rate"] = self.best["success_rate"]
-        metrics["time/validation_s"] = time.perf_counter() - t0
-        self.sink.log(timesteps, metrics)
-        if self.verbose_print:
-            print(f"[{self.label}] t={timesteps} stage={row['stage']} "
-                  f"val success={row['success_rate']:.3f} dv={row['avg_delta_v_mps']:.2f} m/s "
-                  f"reward={row['avg_reward']:.1f} (best {self.best['success_rate']:.3f} @ "
-                  f"{self.best['timesteps']}; {time.perf_counter() - self._t0:.0f} s)",
-                  flush=True)
-        return row
-
-
-class CheckpointCallback(_StatefulCallback):
-    """Resume checkpoints at the first rollout start past every `every` steps."""
-
-    _state_keys = ("next_ckpt",)
-
-    def __init__(self, save: Callable[[], None], every: int, total: int):
-        super().__init__()
-        self.save = save
-        self.every = int(every)
-        self.total = int(total)
-        self.next_ckpt = self.every
-
-    def _on_rollout_start(self) -> None:
-        t = self.model.num_timesteps
-        if t >= self.next_ckpt and t < self.total:
-            while self.next_ckpt <= t:
-                self.next_ckpt += self.every
-            self.save()
-
-
-# --------------------------------------------------------------------------- state snapshots
-_ENV_KEYS = ("_seed", "_count", "_ret", "_len", "_actions", "stage")
-
-
-def vecenv_state(env: SatAvoidVecEnv) -> dict:
-    """The VecEnv's stream counters and the episodes under way (the batched core's state)."""
-    core = env.core
-    return {
-        "env": {k: getattr(env, k) for k in _ENV_KEYS},
-        "core": {k: v for k, v in vars(core).items() if isinstance(v, np.ndarray)},
-        "blueprints": list(core.blueprints),
-    }
-
-
-def restore_vecenv_state(env: SatAvoidVecEnv, state: dict) -> None:
-    for k, v in state["env"].items():
-        setattr(env, k, v)
-    for k, v in state["core"].items():
-        setattr(env.core, k, np.array(v, copy=True))
-    env.core.blueprints = list(state["blueprints"])
-
-
-def rng_state(model) -> dict:
-    return {
-        "python": random.getstate(),
-        "numpy": np.random.get_state(),  # noqa: NPY002
-        "torch": torch.get_rng_state(),
-        "action_space": model.action_space.np_random.bit_generator.state,
-    }
-
-
-def restore_rng_state(model, state: dict) -> None:
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])  # noqa: NPY002
-    torch.set_rng_state(state["torch"])
-    model.action_space.np_random.bit_generator.state = state["action_space"]
-
-
-_RB_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
-
-
-def save_replay_buffer(rb, directory: Path) -> None:
-    n = rb.buffer_size if rb.full else rb.pos
-    for name in _RB_ARRAYS:
-        arr = getattr(rb, name, None)
-        if arr is not None:
-            np.save(directory / f"replay_{name}.npy", arr[:n])
-    (directory / "replay.json").write_text(json.dumps({"pos": int(rb.pos),
-                                                       "full": bool(rb.full), "n": int(n)}))
-
-
-def load_replay_buffer(rb, directory: Path) -> None:
-    meta = json.loads((directory / "replay.json").read_text())
-    n = meta["n"]
-    for name in _RB_ARRAYS:
-        f = directory / f"replay_{name}.npy"
-        if f.exists():
-            getattr(rb, name)[:n] = np.load(f)
-    rb.pos = meta["pos"]
-    rb.full = meta["full"]
-
-
-def find_checkpoint(work_dir: Path, params: Params, algo: str) -> Path | None:
-    """The last checkpoint in work_dir if it belongs to these params and algo, else None."""
-    latest = Path(work_dir) / LATEST
-    if not latest.exists():
-        return None
-    try:
-        meta = json.loads(latest.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-    if meta.get("algo") != algo or meta.get("params_hash") != params.hash():
-        print(f"[{algo}] checkpoint in {work_dir} is for other params "
-              f"({meta.get('params_hash')} != {params.hash()}): starting fresh", flush=True)
-        return None
-    d = Path(work_dir) / meta["dir"]
-    if not ((d / "model.zip").exists() and (d / "state.pkl").exists()):
-        return None
-    return d
 
 
 # --------------------------------------------------------------------------- the driver
@@ -716,7 +277,9 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
         if remaining > 0:
             model.learn(
                 total_timesteps=remaining,
-                callback=CallbackList([cur_cb, prog_cb, val_cb, ckpt_cb, *callbacks]),
+                callback=CallbackList([cur_cb, prog_cb, val_cb, ckpt_cb, *callbacks]
+                                      + ([BarCallback(total, algo, cur_cb, val_cb)]
+                                         if verbose else [])),
                 log_interval=spec.tb_log_interval if tb else None,
                 reset_num_timesteps=state is None,
                 progress_bar=False,
