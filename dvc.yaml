@@ -139,8 +139,10 @@ stages:
       - data/eval
       - data/telemetry
       - data/cdm
+      - reports/metrics.json:  # every metric per controller (docs/contracts.md)
+          cache: false
     metrics:
-      - reports/metrics.json:
+      - reports/headline.json:  # the compact headline set (dvc metrics / exp show)
           cache: false
 
   report:
@@ -205,14 +207,16 @@ plots:
         reports/plots/min_distance/impulsive.csv: d_min_mean_m
         reports/plots/min_distance/no_action.csv: d_min_mean_m
         reports/plots/min_distance/optimal.csv: d_min_mean_m
+  # copies of models/<algo>/*.csv made by the report stage: `dvc plots diff` cannot read
+  # files inside the models/ output folders (DataIndexDirError)
   - training_reward:
       x: timesteps
       y:
-        models/ppo/progress.csv: ep_rew_mean
-        models/dqn/progress.csv: ep_rew_mean
+        reports/plots/training/ppo_progress.csv: ep_rew_mean
+        reports/plots/training/dqn_progress.csv: ep_rew_mean
   - validation_success:
       x: timesteps
       y:
-        models/ppo/validation.csv: success_rate
-        models/dqn/validation.csv: success_rate
+        reports/plots/training/ppo_validation.csv: success_rate
+        reports/plots/training/dqn_validation.csv: success_rate
   - reports/figures

@@ -1,6 +1,7 @@
 # Small profile: the whole DAG in a few minutes (CI, first-time users).
 # Apply onto params.yaml with `python pipeline/apply_profile.py params-smoke.yaml`
 # (deep merge, validated), or pass single keys with `dvc exp run -S key=value`.
+profile: smoke
 tle:
   offline: true
 scenario:

@@ -23,3 +23,23 @@ for run in a b; do
   cd "$root"
 done
 python "$root/.ci/compare_runs.py" "$work/a" "$work/b"
+
+echo "-- dvc push from run a, dvc pull into a fresh clone (the default remote works as is)"
+(cd "$work/a" && dvc push -q)
+git clone -q "$root" "$work/c"
+cd "$work/c"
+ln -s "$root/.venv" .venv
+python pipeline/apply_profile.py params-smoke.yaml --set "tle.snapshot_dir=$snapshot"
+# what run a would commit to git beside its `dvc push`: dvc.lock and the cache: false
+# outputs (reports/: metrics, tables, figures)
+cp "$work/a/dvc.lock" dvc.lock
+rm -rf reports && cp -r "$work/a/reports" reports
+dvc pull -q
+if ! dvc status --quiet; then dvc status; echo "FAIL: dvc status not clean after dvc pull"; exit 1; fi
+cmp "$work/a/data/eval/episodes.parquet" "$work/c/data/eval/episodes.parquet"
+echo "   pulled outputs equal run a's, dvc status clean"
+cd "$root"
+
+echo "-- headline metrics against the recorded smoke baseline (reports/baselines/smoke/)"
+python "$root/.ci/compare_baseline.py" "$root/reports/baselines/smoke/headline.json" \
+  "$work/a/reports/headline.json"

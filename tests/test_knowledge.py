@@ -205,3 +205,12 @@ def test_evaluate_writes_cdms_an_independent_reader_parses(tmp_path):
     assert m["optimal"]["pc_final_mean"] < m["no_action"]["pc_final_mean"]
     assert m["no_action"]["residual_risk_sum"] == pytest.approx(no_action.pc_final.sum())
     assert metrics["no_action"]["pc_initial_mean"] == pytest.approx(no_action.pc_initial.mean())
+    # the compact DVC metrics file: headline keys only, keyed by the profile
+    from satavoid.evaluation.metrics import HEADLINE_KEYS
+
+    head = json.loads((tmp_path / "reports" / "headline.json").read_text())
+    assert list(head) == [p.profile] == ["paper"]
+    assert set(head["paper"]) == {"no_action", "optimal"}
+    for ctrl, vals in head["paper"].items():
+        assert tuple(vals) == HEADLINE_KEYS
+        assert all(vals[k] == m[ctrl][k] for k in HEADLINE_KEYS)

@@ -706,6 +706,9 @@ class Params(_Model):
     # and writes the project's data; None (params from a dict): the working directory
     _root: Path | None = PrivateAttr(default=None)
 
+    # the scenario profile these params describe: the key of the headline metrics
+    # (reports/headline.json), so `dvc metrics diff` never compares one profile with another
+    profile: Literal["paper", "smoke"] = "paper"
     seed: Seed = 20260101
     physics: PhysicsConfig = PhysicsConfig()
     tle: TleConfig = TleConfig()

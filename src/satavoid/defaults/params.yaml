@@ -1,5 +1,6 @@
 # satavoid parameters. Validated on load by src/satavoid/config.py: unknown keys,
 # wrong types and out-of-range values are errors naming the key.
+profile: paper  # paper | smoke: the key of reports/headline.json
 seed: 20260101
 physics:
   integrator: rk4

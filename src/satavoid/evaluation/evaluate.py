@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 
 from satavoid.config import Params
-from satavoid.evaluation.metrics import metrics_from_episodes, write_metrics
+from satavoid.evaluation.metrics import headline_metrics, metrics_from_episodes, write_metrics
 from satavoid.evaluation.risk_eval import pc_initial, threat_encounters, write_cdms
 from satavoid.evaluation.runner import run_controller
 from satavoid.evaluation.telemetry import TelemetryWriter
@@ -58,6 +58,7 @@ def run(
     blueprint_dir: str | Path | None = None,
     models_dir: str | Path | None = None,
     metrics_path: str | Path = "reports/metrics.json",
+    headline_path: str | Path = "reports/headline.json",
     episodes_path: str | Path = "data/eval/episodes.parquet",
     telemetry_dir: str | Path = "data/telemetry",
     cdm_dir: str | Path | None = None,
@@ -65,16 +66,16 @@ def run(
     progress: bool = True,
 ) -> dict:
     ev = params.evaluation
-    metrics_path, episodes_path, telemetry_dir = (params.path(metrics_path),
-                                                  params.path(episodes_path),
-                                                  params.path(telemetry_dir))
+    metrics_path, episodes_path, telemetry_dir, headline_path = (
+        params.path(metrics_path), params.path(episodes_path), params.path(telemetry_dir),
+        params.path(headline_path))
     cdm_dir = params.path(cdm_dir if cdm_dir is not None else params.risk.cdm.out_dir)
     run_file = params.path(EVAL_RUN_FILE)
     # the previous run's pointer goes first: a report must never attach to an old run
     run_file.unlink(missing_ok=True)
     if log_mlflow:
         check_tracking(params)  # before any output changes, within tracking.timeout_s
-    remove_stale(metrics_path, episodes_path, telemetry_dir, run_file, cdm_dir)
+    remove_stale(metrics_path, episodes_path, telemetry_dir, run_file, cdm_dir, headline_path)
     bps = load_split(params, "eval", blueprint_dir, limit=ev.episodes)
     if not bps:
         raise ValueError("the eval split is empty")
@@ -124,6 +125,8 @@ def run(
     episodes.to_parquet(ep_tmp, index=False, compression="zstd")
     met_tmp = metrics_path.with_name(metrics_path.name + ".tmp2")
     write_metrics(metrics, met_tmp)
+    head_tmp = headline_path.with_name(headline_path.name + ".tmp2")
+    write_metrics(headline_metrics(metrics, params.profile), head_tmp)
     if ev.telemetry:
         fix_modes(tel_tmp)
         replace_path(tel_tmp, telemetry_dir)
@@ -138,6 +141,7 @@ def run(
         remove_path(cdm_dir)
         cdm_dir.mkdir(parents=True)  # the DVC out exists, empty: risk.cdm.write is false
     replace_path(met_tmp, metrics_path)
+    replace_path(head_tmp, headline_path)
     for name, secs in timings.items():
         m = metrics[name]
         print(f"{name:>11}: success {m['success_rate']:.3f}  collisions {m['collisions']:4d}  "

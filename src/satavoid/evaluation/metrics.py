@@ -114,3 +114,15 @@ def write_metrics(metrics: dict, path: str | Path) -> None:
     """metrics.json, atomically; a NaN or infinity anywhere is an error (not JSON)."""
     atomic_write_text(path, json.dumps(metrics, indent=2, sort_keys=False, allow_nan=False)
                       + "\n")
+
+
+# the headline set per controller: what `dvc metrics show / diff` and `dvc exp show` display
+HEADLINE_KEYS = ("mission_success_rate", "success_rate", "collisions", "avg_delta_v_mps",
+                 "dv_efficiency", "pc_final_mean")
+
+
+def headline_metrics(metrics: dict, profile: str) -> dict:
+    """{profile: {controller: {headline key: value}}} (reports/headline.json): a compact view
+    of metrics.json, keyed by profile so a diff never compares one profile with another."""
+    return {profile: {ctrl: {k: m.get(k) for k in HEADLINE_KEYS} for ctrl, m in metrics.items()}}
+

@@ -23,7 +23,7 @@ from typing import Any
 import pandas as pd
 
 from satavoid.config import CONTROLLER_KEYS, Params
-from satavoid.fileio import atomic_write_text
+from satavoid.fileio import atomic_copy, atomic_write_text
 from satavoid.reporting import figures as figs
 from satavoid.reporting import tables as tabs
 
@@ -257,6 +257,14 @@ def run(
     for n in ctx.notes:
         if n not in notes:
             notes.append(n)
+    for algo in ("ppo", "dqn"):  # `dvc plots` cannot read inside the models/ outputs
+        for kind in ("progress", "validation"):
+            src = at(models_dir) / algo / f"{kind}.csv"
+            dst = out / "plots" / "training" / f"{algo}_{kind}.csv"
+            if src.is_file():
+                atomic_copy(src, dst)
+            else:
+                dst.unlink(missing_ok=True)
     plots = sorted(p for p in (out / "plots").rglob("*.csv")) if (out / "plots").is_dir() else []
 
     readme_text = _readme(params, out, metrics, tables, table_files, figure_files, notes,
