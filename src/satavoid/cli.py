@@ -303,3 +303,24 @@ for _sub in (
                "packaged defaults when missing)"),
 ):
     register(_sub)
+
+
+def _replay_cdm_options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("file", help="the CDM, KVN or XML (CCSDS 508.0-B-1)")
+    ap.add_argument("--controllers", default=None, metavar="A,B",
+                    help="comma-separated controllers (default: all; ppo / dqn only when "
+                    "their model exists and matches the params)")
+    ap.add_argument("--lead-steps", type=int, default=None, metavar="N",
+                    help="control steps from the episode start to the TCA (default: the "
+                    "middle of scenario.collision.ttc_steps)")
+    ap.add_argument("--hbr", type=float, default=None, metavar="M",
+                    help="hard-body radius, m (default: risk.hbr_m, else sat + debris radius "
+                    "+ margin)")
+    ap.add_argument("--models-dir", default=None, metavar="D",
+                    help="folder of <algo>/model.zip (default: evaluation.models_dir)")
+    ap.add_argument("--csv", default=None, metavar="OUT", help="also write the rows as CSV")
+
+
+register(Subcommand("replay-cdm", "replay an operator's CDM (KVN or XML) against every "
+                    "controller: Pc before / after, delta-v, miss", _replay_cdm_options,
+                    "satavoid.evaluation.replay_cdm:cli_run"))

@@ -52,6 +52,30 @@ def _loguniform(rng: np.random.Generator, lo: float, hi: float, n: int) -> np.nd
     return np.exp(rng.uniform(math.log(lo), math.log(hi), size=n))
 
 
+def propagate_back(params: Params, r, v, t_from: float, t_to: float, table,
+                   fm: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Propagate states (..., 3) backwards from elapsed time t_from to t_to < t_from on the
+    env's integration grid (multiples of physics.integration_step_s from t = 0), with the
+    core's force model: how a collision course is built back from its TCA."""
+    ph = params.physics
+    fm = D.force_model_from(ph) if fm is None else fm
+    dt = ph.integration_step_s
+    grid = ph.ephemeris_grid_s
+    r = np.array(r, float)
+    v = np.array(v, float)
+    if t_to >= t_from:
+        raise ValueError("propagate_back goes backwards only (t_to < t_from)")
+    # backwards from t_from (off-grid) to the grid node below, then whole steps
+    n_full = int(math.floor(t_from / dt + 1e-12))
+    frac = t_from - n_full * dt
+    if frac > 1e-12:
+        r, v = D.propagate(r, v, -frac, 1, table, grid, fm, ph.integrator, t0_s=t_from)
+    steps = int(round((n_full * dt - t_to) / dt))
+    if steps:
+        r, v = D.propagate(r, v, -dt, steps, table, grid, fm, ph.integrator, t0_s=n_full * dt)
+    return r, v
+
+
 def episode_duration_s(params: Params) -> float:
     return params.env.max_steps * params.physics.control_interval_s
 
@@ -110,24 +134,7 @@ class ScenarioGenerator:
 
     # ------------------------------------------------------------------ internals
     def _propagate(self, r, v, t_from: float, t_to: float, table) -> tuple[np.ndarray, np.ndarray]:
-        """Propagate backwards on the env's integration grid (multiples of the step from t = 0)."""
-        ph = self.params.physics
-        dt = ph.integration_step_s
-        grid = ph.ephemeris_grid_s
-        r = np.array(r, float)
-        v = np.array(v, float)
-        if t_to >= t_from:
-            raise ValueError("_propagate goes backwards only (t_to < t_from)")
-        # backwards from t_from (off-grid) to the grid node below, then whole steps
-        n_full = int(math.floor(t_from / dt + 1e-12))
-        frac = t_from - n_full * dt
-        if frac > 1e-12:
-            r, v = D.propagate(r, v, -frac, 1, table, grid, self.fm, ph.integrator, t0_s=t_from)
-        steps = int(round((n_full * dt - t_to) / dt))
-        if steps:
-            r, v = D.propagate(r, v, -dt, steps, table, grid, self.fm, ph.integrator,
-                               t0_s=n_full * dt)
-        return r, v
+        return propagate_back(self.params, r, v, t_from, t_to, table, self.fm)
 
     def _agent_at(self, r0, v0, t: float, table):
         ph = self.params.physics
