@@ -102,7 +102,9 @@ def check_covariance(
     return c
 
 
-def _basis(r_m, v_mps) -> np.ndarray:
+def rtn_frame(r_m, v_mps) -> np.ndarray:
+    """The RTN basis (..., 3, 3) (rows R, T, N; `dynamics.rtn_basis`) of states (..., 3),
+    checked: finite, r != 0, r not parallel to v (ValueError otherwise)."""
     r = np.asarray(r_m, dtype=float)
     v = np.asarray(v_mps, dtype=float)
     for arr, nm in ((r, "r_m"), (v, "v_mps")):
@@ -136,12 +138,12 @@ def _rotate(cov, B, inverse: bool) -> np.ndarray:
 def rtn_to_inertial(cov_rtn, r_m, v_mps) -> np.ndarray:
     """Rotate a 3x3 or 6x6 RTN covariance (..., n, n) of the object at (r_m, v_mps) (..., 3)
     to the inertial frame of r, v: C_in = M^T C_rtn M, M = B or diag(B, B)."""
-    return _rotate(cov_rtn, _basis(r_m, v_mps), inverse=False)
+    return _rotate(cov_rtn, rtn_frame(r_m, v_mps), inverse=False)
 
 
 def inertial_to_rtn(cov_inertial, r_m, v_mps) -> np.ndarray:
     """Inverse of `rtn_to_inertial`: C_rtn = M C_in M^T."""
-    return _rotate(cov_inertial, _basis(r_m, v_mps), inverse=True)
+    return _rotate(cov_inertial, rtn_frame(r_m, v_mps), inverse=True)
 
 
 def combine_covariances(cov1_m2, cov2_m2, check: bool = True) -> np.ndarray:

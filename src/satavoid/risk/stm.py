@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from satavoid.astro import dynamics as D
-from satavoid.risk.covariance import check_covariance
+from satavoid.risk.covariance import check_covariance, rtn_frame
 
 # Output times must be multiples of dt_s to this relative tolerance (t / dt is rounded).
 STEP_MULTIPLE_RTOL = 1e-9
@@ -625,16 +625,9 @@ def _rtn_matrices(r_m, v_mps, rotating: bool):
     at the object (r, v): the core's RTN basis B (`dynamics.rtn_basis`, rows R, T, N)."""
     r = np.asarray(r_m, dtype=float)
     v = np.asarray(v_mps, dtype=float)
-    for arr, nm in ((r, "r_m"), (v, "v_mps")):
-        if arr.shape[-1:] != (3,):
-            raise ValueError(f"{nm} must have shape (..., 3), got {arr.shape}")
-        if not np.isfinite(arr).all():
-            raise ValueError(f"{nm} contains NaN or inf")
+    b = rtn_frame(r, v)  # checked: finite, r != 0, r not parallel to v
     h = np.cross(r, v)
     rn2 = np.sum(r * r, axis=-1)
-    if (rn2 == 0).any() or (np.linalg.norm(h, axis=-1) == 0).any():
-        raise ValueError("RTN frame undefined: r_m = 0 or r_m parallel to v_mps")
-    b = D.rtn_basis(r, v)
     bt = np.swapaxes(b, -1, -2)
     shape = b.shape[:-2]
     t = np.zeros(shape + (6, 6))
