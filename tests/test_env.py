@@ -45,7 +45,7 @@ def test_gymnasium_make_and_checkers(params):
     from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
     env = gymnasium.make(satavoid.ENV_ID, params=params)
-    check_env(env.unwrapped, skip_render_check=True)
+    check_env(env.unwrapped)
     sb3_check_env(SatAvoidEnv(params), warn=True)
 
 
