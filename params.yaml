@@ -265,3 +265,40 @@ risk:
     formats: [kvn, xml]
     originator: SATAVOID
     out_dir: data/cdm
+operational:
+  seed: 4004
+  events: 10000
+  chunk_events: 1000
+  epoch_utc: '2025-03-01T00:00:00'
+  integration_step_s: 60.0
+  mass_kg: 3000.0
+  thruster: chemical
+  thrusters:
+    chemical:
+      thrust_n: 10.0
+      isp_s: 290.0
+    electric:
+      thrust_n: 0.165
+      isp_s: 3500.0
+  box_half_width_deg: 0.05
+  warning_h: 168.0
+  cdm_interval_h: 8.0
+  end_after_tca_h: 6.0
+  collision_window_h: 6.0
+  hbr_m: 20.0
+  v_rel_min_mps: 1.0
+  v_rel_max_mps: 1500.0
+  pc2d_min_vrel_mps: 1.0
+  nominal_miss_sigma_max: 5.5
+  agent_sigma_first_rtn_m: [10.0, 60.0, 10.0]
+  agent_sigma_floor_rtn_m: [2.0, 5.0, 2.0]
+  threat_sigma_first_rtn_m: [40.0, 200.0, 40.0]
+  threat_sigma_floor_rtn_m: [5.0, 15.0, 5.0]
+  sigma_alpha: 1.5
+  pc_threshold: 1.0e-04
+  pc_target: 1.0e-05
+  plan_margin: 0.9
+  rule_cutoff_h: 24.0
+  impulsive_miss_m: 1000.0
+  solver_directions: 48
+  bootstrap_resamples: 1000

@@ -324,3 +324,15 @@ def _replay_cdm_options(ap: argparse.ArgumentParser) -> None:
 register(Subcommand("replay-cdm", "replay an operator's CDM (KVN or XML) against every "
                     "controller: Pc before / after, delta-v, miss", _replay_cdm_options,
                     "satavoid.evaluation.replay_cdm:cli_run"))
+
+
+def _operational_eval_options(ap: argparse.ArgumentParser) -> None:
+    from satavoid.operational.evaluate import cli_options
+
+    cli_options(ap)
+
+
+register(Subcommand("operational-eval", "the operational GEO conjunction profile: classical "
+                    "controllers on operational.events events -> --out (metrics.json, "
+                    "table.md)", _operational_eval_options,
+                    "satavoid.operational.evaluate:cli_run"))

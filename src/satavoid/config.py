@@ -700,6 +700,102 @@ class ReportConfig(_Model):
     sample_episodes: PosInt = 3
 
 
+# --------------------------------------------------------------------------- operational
+class ThrusterConfig(_Model):
+    thrust_n: PosFloat
+    isp_s: PosFloat
+
+
+class OperationalConfig(_Model):
+    """The `operational` GEO conjunction profile (docs/operational.md): days of warning, a
+    CDM every few hours with a shrinking covariance, cm/s manoeuvres with real thrusters."""
+
+    seed: Seed = 4004
+    events: PosInt = 10000  # evaluation events (one threat each)
+    chunk_events: PosInt = 1000  # events propagated together (memory ~ 25 MB per 1000)
+    epoch_utc: UtcEpoch = "2025-03-01T00:00:00"  # first CDM of every event
+    integration_step_s: PosFloat = 60.0  # RK4 step of the core for this profile
+    # agent: a GEO satellite in a slot (slot longitude uniform), its thruster by name
+    mass_kg: PosFloat = 3000.0
+    thruster: str = "chemical"
+    thrusters: dict[str, ThrusterConfig] = Field(default_factory=lambda: {
+        "chemical": ThrusterConfig(thrust_n=10.0, isp_s=290.0),
+        "electric": ThrusterConfig(thrust_n=0.165, isp_s=3500.0),
+    })
+    box_half_width_deg: PosFloat = 0.05  # station-keeping box, longitude and latitude
+    # CDM timeline: first CDM warning_h before TCA, one every cdm_interval_h
+    warning_h: PosFloat = 168.0
+    cdm_interval_h: PosFloat = 8.0
+    end_after_tca_h: PosFloat = 6.0  # the episode (and the box check) ends here
+    collision_window_h: PosFloat = 6.0  # true closest approach searched in TCA +- this
+    hbr_m: PosFloat = 20.0
+    # threat geometry: relative speed at TCA log-uniform in [v_rel_min, v_rel_max]
+    v_rel_min_mps: PosFloat = 1.0
+    v_rel_max_mps: PosFloat = 1500.0
+    # below this relative speed the 2-D (short-encounter) Pc is not trusted: an event
+    # slower than it is rejected by validation (v_rel_min_mps must not be below it)
+    pc2d_min_vrel_mps: PosFloat = 1.0
+    # nominal miss of the first CDM: Mahalanobis radius k (first CDM's combined in-plane
+    # covariance), k^2 uniform in [0, nominal_miss_sigma_max^2] (ln Pc about uniform)
+    nominal_miss_sigma_max: PosFloat = 5.5
+    # covariance per RTN axis: sigma(t) = floor + (first - floor) (t_to_tca / warning)^alpha
+    agent_sigma_first_rtn_m: tuple[PosFloat, PosFloat, PosFloat] = (10.0, 60.0, 10.0)
+    agent_sigma_floor_rtn_m: tuple[PosFloat, PosFloat, PosFloat] = (2.0, 5.0, 2.0)
+    threat_sigma_first_rtn_m: tuple[PosFloat, PosFloat, PosFloat] = (40.0, 200.0, 40.0)
+    threat_sigma_floor_rtn_m: tuple[PosFloat, PosFloat, PosFloat] = (5.0, 15.0, 5.0)
+    sigma_alpha: PosFloat = 1.5
+    # the operational rule and the thresholds every controller and metric uses
+    pc_threshold: Annotated[Float, Field(gt=0, lt=1)] = 1e-4  # manoeuvre / missed event
+    pc_target: Annotated[Float, Field(gt=0, lt=1)] = 1e-5  # Pc a manoeuvre must reach
+    plan_margin: Annotated[Float, Field(gt=0, le=1)] = 0.9  # plan to pc_target * margin
+    rule_cutoff_h: PosFloat = 24.0  # the rule decides at the last CDM at least this early
+    impulsive_miss_m: PosFloat = 1000.0  # the impulsive controller's fixed in-plane miss
+    solver_directions: Annotated[Int, Field(ge=8, le=720)] = 48  # in-plane search grid
+    bootstrap_resamples: Annotated[Int, Field(ge=100)] = 1000
+
+    @model_validator(mode="after")
+    def _operational(self) -> OperationalConfig:
+        if self.thruster not in self.thrusters:
+            raise _KeyedError("thruster", f"thruster {self.thruster!r} is not one of "
+                              f"operational.thrusters ({sorted(self.thrusters)})")
+        _check_range("v_rel_min_mps", self.v_rel_min_mps, self.v_rel_max_mps)
+        if self.v_rel_min_mps < self.pc2d_min_vrel_mps:
+            raise _KeyedError("v_rel_min_mps", f"v_rel_min_mps ({self.v_rel_min_mps}) is below "
+                              f"pc2d_min_vrel_mps ({self.pc2d_min_vrel_mps}): slower "
+                              "encounters need the 3-D Monte Carlo Pc (risk.pc3d), which "
+                              "the vectorised evaluation does not run")
+        for axis in range(3):
+            for who in ("agent", "threat"):
+                lo = getattr(self, f"{who}_sigma_floor_rtn_m")[axis]
+                hi = getattr(self, f"{who}_sigma_first_rtn_m")[axis]
+                if lo > hi:
+                    raise _KeyedError(f"{who}_sigma_floor_rtn_m",
+                                      f"{who}_sigma_floor_rtn_m[{axis}] ({lo}) exceeds "
+                                      f"{who}_sigma_first_rtn_m[{axis}] ({hi})")
+        if not self.pc_target < self.pc_threshold:
+            raise _KeyedError("pc_target", f"pc_target ({self.pc_target}) must be below "
+                              f"pc_threshold ({self.pc_threshold})")
+        step = self.integration_step_s
+        for key in ("cdm_interval_h", "warning_h", "end_after_tca_h", "collision_window_h"):
+            n = getattr(self, key) * 3600.0 / step
+            if abs(n - round(n)) > 1e-9 * max(1.0, n) or round(n) < 1:
+                raise _KeyedError(key, f"{key} ({getattr(self, key)} h) must be a whole "
+                                  f"multiple of integration_step_s ({step} s)")
+        k = self.warning_h / self.cdm_interval_h
+        if abs(k - round(k)) > 1e-9 * k or round(k) < 1:
+            raise _KeyedError("cdm_interval_h", f"cdm_interval_h ({self.cdm_interval_h}) "
+                              f"must divide warning_h ({self.warning_h})")
+        if not self.cdm_interval_h <= self.rule_cutoff_h < self.warning_h:
+            raise _KeyedError("rule_cutoff_h", f"rule_cutoff_h ({self.rule_cutoff_h}) must "
+                              f"lie inside the warning window [cdm_interval_h "
+                              f"({self.cdm_interval_h}), warning_h ({self.warning_h}))")
+        if self.collision_window_h > min(self.end_after_tca_h, self.warning_h):
+            raise _KeyedError("collision_window_h", f"collision_window_h "
+                              f"({self.collision_window_h}) exceeds end_after_tca_h "
+                              f"({self.end_after_tca_h}) or warning_h ({self.warning_h})")
+        return self
+
+
 class Params(_Model):
     # the folder relative paths in these params resolve against (Params.path): the folder of
     # the params file they were loaded from, so a stage run from another folder still reads
@@ -721,6 +817,7 @@ class Params(_Model):
     tracking: TrackingConfig = TrackingConfig()
     report: ReportConfig = ReportConfig()
     risk: RiskConfig = RiskConfig()
+    operational: OperationalConfig = OperationalConfig()
 
     @model_validator(mode="after")
     def _cross(self) -> Params:

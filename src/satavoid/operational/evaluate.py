@@ -1,0 +1,293 @@
+"""Evaluation of the operational profile: nonlinear outcome check, metrics, tables.
+
+Per event the threat's true trajectory is propagated once (`scenario.generate`) and reused
+by every controller. A controller's burns are flown by the core (`dynamics.advance`, RK4,
+J2, Sun, Moon) from the agent's true state at the CDM times, each burn as a held
+acceleration dv / (n dt) over n = ceil(|dv| / (F / m) / dt) >= 1 integration steps
+starting at its CDM time (chemical: one 60 s step, a 10 cm/s burn needs 30 s at 3.3 mm/s^2,
+so it is effectively impulsive; electric: 5.5e-5 m/s^2, 1 cm/s in 3 min). Per event and
+controller: the true closest approach over TCA +- collision_window (cubic Hermite between
+steps, `dynamics.segment_min_distance`), collision if < hbr; `pc_final`, the Pc of the
+flown trajectory on the final CDM (its mean miss shifted by the flown change of the agent's
+TCA position, nonlinear, with the flown relative velocity, its covariance); manoeuvre count,
+first lead time, delta-v, fuel; the box check at the end of the episode: the longitude /
+latitude offset from the unmanoeuvred trajectory (the station-keeping plan keeps that one
+at the box centre) against +- box_half_width_deg.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from satavoid.astro import constants as AC
+from satavoid.astro import dynamics as D
+from satavoid.astro.ephemeris import ephemeris_table
+from satavoid.fileio import atomic_write_json, atomic_write_text
+from satavoid.operational import scenario as S
+from satavoid.operational.controllers import CONTROLLERS, CdmSeries
+from satavoid.risk.pc import pc_foster
+from satavoid.risk.pc3d import binomial_interval
+
+CLASSICAL = ("no_action", "rule_based", "impulsive", "optimal")
+RECORD_FIELDS = ("event", "collision", "miss_true_m", "pc_final", "pc_final_no_action",
+                 "manoeuvres", "lead_time_h", "dv_mps", "fuel_kg", "box_violation",
+                 "dlon_deg", "dlat_deg", "speed_mps", "pc_first")
+
+
+def fly(ev, dv, cfg, fm=None):
+    """Fly burns dv (n, K, 3) (at the CDM times) for all events of `ev` with the core.
+
+    Returns dict: miss_true_m (n,), r_tca, v_tca (n, 3) (agent at TCA), r_end, v_end,
+    fuel_kg (n,)."""
+    tl = ev.tl
+    fm = D.force_model() if fm is None else fm
+    table = ephemeris_table(cfg.epoch_utc, tl.t_end_s + tl.dt_s, S.EPHEMERIS_GRID_S)
+    n, K = dv.shape[:2]
+    thr = cfg.thrusters[cfg.thruster]
+    mag = np.linalg.norm(dv, axis=-1)  # (n, K)
+    has = mag > 0
+    k0 = int(np.argmax(has.any(axis=0))) if has.any() else K - 1
+    step_k = np.array([tl.step(t) for t in tl.t_cdm_s])
+    # finite burns: mass after each burn (rocket equation), duration, held acceleration
+    ve = thr.isp_s * AC.G0_MPS2
+    mass = np.full(n, cfg.mass_kg)
+    nsteps = np.zeros((n, K), np.int64)
+    for k in range(K):
+        a_max = thr.thrust_n / mass
+        nsteps[:, k] = np.where(has[:, k], np.ceil(mag[:, k] / a_max / tl.dt_s - 1e-12), 0)
+        nsteps[:, k] = np.where(has[:, k], np.maximum(nsteps[:, k], 1), 0)
+        mass = mass * np.exp(-mag[:, k] / ve)
+    fuel = cfg.mass_kg - mass
+    acc_k = np.where(has[..., None], dv / np.maximum(nsteps, 1)[..., None] / tl.dt_s, 0.0)
+    r = np.ascontiguousarray(ev.agent_r_cdm[:, k0])
+    v = np.ascontiguousarray(ev.agent_v_cdm[:, k0])
+    owner = np.zeros(n, np.int64)
+    tables = np.ascontiguousarray(table[None])
+    t = np.array([tl.t_cdm_s[k0]])
+    zero = np.zeros((n, 3))
+    n_tca, n_end, nw = tl.step(tl.t_tca_s), tl.step(tl.t_end_s), tl.step(tl.window_s)
+    w0 = n_tca - nw
+    burn_end = step_k + nsteps.max(axis=0)
+    dmin = np.full(n, np.inf)
+    out = {}
+    prev = None
+    for j in range(step_k[k0], n_end + 1):
+        if w0 <= j <= n_tca + nw:
+            i = j - w0
+            p = ev.threat_r_win[i] - r
+            w = ev.threat_v_win[i] - v
+            if prev is not None:
+                d, _ = D.segment_min_distance(prev[0], prev[1], p, w, tl.dt_s)
+                dmin = np.minimum(dmin, d)
+            prev = (p, w)
+        if j == n_tca:
+            out["r_tca"], out["v_tca"] = r.copy(), v.copy()
+        if j == n_end:
+            break
+        act = (j >= step_k) & (j < burn_end)
+        if act.any():
+            on = (j >= step_k[None]) & (j < step_k[None] + nsteps)
+            acc = np.ascontiguousarray(np.einsum("nk,nki->ni", on, acc_k))
+        else:
+            acc = zero
+        D.advance(r, v, owner, t, acc, tl.dt_s, tables, S.EPHEMERIS_GRID_S, fm, D.RK4)
+        t[0] += tl.dt_s
+    out.update(miss_true_m=dmin, r_end=r, v_end=v, fuel_kg=fuel)
+    return out
+
+
+def _lonlat_deg(r):
+    return np.degrees(np.arctan2(r[:, 1], r[:, 0])), np.degrees(
+        np.arcsin(r[:, 2] / np.linalg.norm(r, axis=-1)))
+
+
+def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None) -> dict[str, dict]:
+    """Per-event records {controller: {field: (n,) array}} of one generated chunk."""
+    series = CdmSeries.from_events(ev, cfg.hbr_m)
+    n, K = ev.pc.shape
+    base = fly(ev, np.zeros((n, K, 3)), cfg, fm)
+    lon0, lat0 = _lonlat_deg(base["r_end"])
+    f = K - 1
+    res = {}
+    for name in controllers:
+        dv = CONTROLLERS[name](series, cfg)
+        mag = np.linalg.norm(dv, axis=-1)
+        man = (mag > 0).any(axis=1)
+        rows = np.flatnonzero(man)
+        flown = {k: np.array(v, copy=True) for k, v in base.items()}
+        if len(rows):
+            sub = _subset(ev, rows)
+            o = fly(sub, dv[rows], cfg, fm)
+            for k in flown:
+                flown[k][rows] = o[k]
+        shift = flown["r_tca"] - base["r_tca"]
+        v_rel = ev.threat_v_tca - flown["v_tca"]
+        pcf = pc_foster(ev.r_rel[:, f] - shift, v_rel, ev.cov[:, f], cfg.hbr_m)
+        lon, lat = _lonlat_deg(flown["r_end"])
+        dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
+        dlat = lat - lat0
+        first = np.argmax(mag > 0, axis=1)
+        lead = np.where(man, (ev.tl.t_tca_s - ev.tl.t_cdm_s[first]) / 3600.0, np.nan)
+        res[name] = dict(
+            event=ev.index, collision=flown["miss_true_m"] < cfg.hbr_m,
+            miss_true_m=flown["miss_true_m"], pc_final=pcf, pc_final_no_action=ev.pc[:, f],
+            manoeuvres=(mag > 0).sum(axis=1), lead_time_h=lead, dv_mps=mag.sum(axis=1),
+            fuel_kg=flown["fuel_kg"], box_violation=(np.abs(dlon) > cfg.box_half_width_deg)
+            | (np.abs(dlat) > cfg.box_half_width_deg), dlon_deg=dlon, dlat_deg=dlat,
+            speed_mps=ev.speed_mps, pc_first=ev.pc[:, 0], dv_rows=dv)
+    return res
+
+
+def _subset(ev, rows):
+    import dataclasses
+
+    kw = {}
+    for fld in dataclasses.fields(ev):
+        x = getattr(ev, fld.name)
+        if fld.name in ("threat_r_win", "threat_v_win"):
+            kw[fld.name] = x[:, rows]
+        elif isinstance(x, np.ndarray):
+            kw[fld.name] = x[rows]
+        else:
+            kw[fld.name] = x
+    return type(ev)(**kw)
+
+
+def evaluate(cfg, n_events: int | None = None, controllers=CLASSICAL, fm=None):
+    """Records {controller: {field: (N,) array}} over events 0 .. n_events - 1."""
+    n_events = cfg.events if n_events is None else int(n_events)
+    acc: dict[str, dict[str, list]] = {c: {} for c in controllers}
+    for i0 in range(0, n_events, cfg.chunk_events):
+        ev = S.generate(cfg, np.arange(i0, min(n_events, i0 + cfg.chunk_events)), fm)
+        for c, rec in evaluate_chunk(ev, cfg, controllers, fm).items():
+            for k, v in rec.items():
+                if k != "dv_rows":
+                    acc[c].setdefault(k, []).append(v)
+    return {c: {k: np.concatenate(v) for k, v in d.items()} for c, d in acc.items()}
+
+
+# --------------------------------------------------------------------------- metrics
+def _rate(mask):
+    k, n = int(np.sum(mask)), int(np.size(mask))
+    lo, hi = binomial_interval(k, n) if n else (np.nan, np.nan)
+    return {"count": k, "n": n, "rate": k / n if n else None, "ci95": [float(lo), float(hi)]}
+
+
+def _mean(x):
+    x = np.asarray(x, float)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return {"mean": None, "ci95": [None, None], "n": 0}
+    m = float(np.mean(x))
+    if len(x) < 2:
+        return {"mean": m, "ci95": [m, m], "n": 1}
+    h = float(stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
+    return {"mean": m, "ci95": [m - h, m + h], "n": int(len(x))}
+
+
+def metrics(records, cfg, seed: int = 0) -> dict:
+    """Operational metrics per controller with 95 % intervals (Wilson for rates, Student t
+    for means, a seeded bootstrap over events for the delta-v ratio to the oracle)."""
+    out = {}
+    oracle = records.get("optimal")
+    rng = np.random.default_rng(seed)
+    for c, r in records.items():
+        man = r["manoeuvres"] > 0
+        m = {
+            "events": int(len(r["event"])),
+            "collisions": _rate(r["collision"]),
+            "pc_final_mean": _mean(r["pc_final"]),
+            "pc_final_max": float(np.max(r["pc_final"])),
+            "missed_events": _rate(r["pc_final"] > cfg.pc_threshold),
+            "unnecessary_manoeuvres": _rate(man & (r["pc_final_no_action"] < cfg.pc_threshold)),
+            "manoeuvre_rate": _rate(man),
+            "manoeuvre_count": _mean(r["manoeuvres"]),
+            "lead_time_h": _mean(r["lead_time_h"][man]),
+            "dv_cmps": _mean(r["dv_mps"] * 100.0),
+            "dv_cmps_per_manoeuvring_event": _mean(r["dv_mps"][man] * 100.0),
+            "box_violations": _rate(r["box_violation"]),
+        }
+        if oracle is not None and oracle["dv_mps"].sum() > 0:
+            a, b = r["dv_mps"], oracle["dv_mps"]
+            idx = rng.integers(0, len(a), (cfg.bootstrap_resamples, len(a)))
+            boots = a[idx].sum(1) / np.maximum(b[idx].sum(1), 1e-300)
+            m["dv_ratio_to_oracle"] = {"ratio": float(a.sum() / b.sum()),
+                                       "ci95": [float(np.percentile(boots, 2.5)),
+                                                float(np.percentile(boots, 97.5))]}
+        out[c] = m
+    return out
+
+
+def _fmt_rate(x):
+    return f"{100 * x['rate']:.2f} % [{100 * x['ci95'][0]:.2f}, {100 * x['ci95'][1]:.2f}]"
+
+
+def _fmt_mean(x, f="{:.3g}"):
+    if x["mean"] is None:
+        return "-"
+    return f"{f.format(x['mean'])} [{f.format(x['ci95'][0])}, {f.format(x['ci95'][1])}]"
+
+
+def markdown_table(m: dict) -> str:
+    cols = ["controller", "collisions", "mean pc_final", "max pc_final", "missed (pc_final > "
+            "1e-4)", "unnecessary manoeuvres", "manoeuvres / event", "lead time (h)",
+            "delta-v (cm/s / event)", "delta-v / oracle", "box violations"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + " --- |" * len(cols)]
+    for c, x in m.items():
+        ratio = x.get("dv_ratio_to_oracle")
+        rs = "-" if ratio is None else (f"{ratio['ratio']:.3g} [{ratio['ci95'][0]:.3g}, "
+                                        f"{ratio['ci95'][1]:.3g}]")
+        lines.append("| " + " | ".join([
+            c, _fmt_rate(x["collisions"]), _fmt_mean(x["pc_final_mean"]),
+            f"{x['pc_final_max']:.3g}", _fmt_rate(x["missed_events"]),
+            _fmt_rate(x["unnecessary_manoeuvres"]), _fmt_mean(x["manoeuvre_count"]),
+            _fmt_mean(x["lead_time_h"], "{:.1f}"), _fmt_mean(x["dv_cmps"]), rs,
+            _fmt_rate(x["box_violations"])]) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(m: dict, out_dir, info: dict) -> tuple[Path, Path]:
+    out = Path(out_dir)
+    j = atomic_write_json(out / "metrics.json", {"info": info, "controllers": m})
+    md = (f"# Operational profile: {info['events']} events\n\n" + markdown_table(m)
+          + "\n95 % intervals: Wilson (rates), Student t (means), bootstrap (ratio).\n")
+    t = atomic_write_text(out / "table.md", md)
+    return j, t
+
+
+# --------------------------------------------------------------------------- CLI
+def cli_options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--out", default=None, help="output folder (default: "
+                    "reports/operational of the project)")
+    ap.add_argument("--events", type=int, default=None, help="events (default: "
+                    "operational.events)")
+    ap.add_argument("--controllers", default=",".join(CLASSICAL), metavar="A,B")
+
+
+def cli_run(args: argparse.Namespace) -> int:
+    from satavoid.config import resolve_params
+
+    params = resolve_params(args.params)
+    cfg = params.operational
+    names = tuple(x for x in args.controllers.split(",") if x)
+    unknown = [x for x in names if x not in CONTROLLERS]
+    if unknown:
+        raise SystemExit(f"operational-eval: unknown controller(s) {unknown}; valid: "
+                         f"{sorted(CONTROLLERS)}")
+    t0 = time.perf_counter()
+    rec = evaluate(cfg, args.events, names)
+    m = metrics(rec, cfg, cfg.seed)
+    dt = time.perf_counter() - t0
+    n = len(next(iter(rec.values()))["event"])
+    info = {"events": n, "seed": cfg.seed, "thruster": cfg.thruster, "wall_s": round(dt, 1)}
+    out = params.path("reports/operational") if args.out is None else Path(args.out)
+    j, t = write_report(m, out, info)
+    print(Path(t).read_text())
+    print(json.dumps(info))
+    return 0
