@@ -46,6 +46,7 @@ stages:
       - src/satavoid/risk
       - src/satavoid/fileio.py
       - src/satavoid/tracking.py
+      - src/satavoid/mlflow_models.py
       - src/satavoid/determinism.py
       - src/satavoid/controllers/model_spec.py
       - src/satavoid/training
@@ -81,6 +82,7 @@ stages:
       - src/satavoid/risk
       - src/satavoid/fileio.py
       - src/satavoid/tracking.py
+      - src/satavoid/mlflow_models.py
       - src/satavoid/determinism.py
       - src/satavoid/controllers/model_spec.py
       - src/satavoid/training
@@ -116,6 +118,7 @@ stages:
       - src/satavoid/risk
       - src/satavoid/fileio.py
       - src/satavoid/tracking.py
+      - src/satavoid/mlflow_models.py
       - src/satavoid/determinism.py
       - src/satavoid/evaluation
       - src/satavoid/controllers

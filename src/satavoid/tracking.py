@@ -238,6 +238,59 @@ def _flat_params(params: Params) -> dict[str, str]:
     return out
 
 
+ARTIFACTS_DIR = "mlartifacts"
+
+
+def local_artifact_root(uri: str) -> Path | None:
+    """For a local sqlite store (sqlite:///<file>): <the db's folder>/mlartifacts, the root
+    of the artifact locations `set_experiment` gives the experiments it creates. None for
+    any other store (a server decides, e.g. mlflow-artifacts:/ with --artifacts-destination)."""
+    if not uri.startswith("sqlite:///"):
+        return None
+    path = urllib.parse.urlsplit(uri).path[1:] if uri.startswith("sqlite:////") else \
+        uri[len("sqlite:///"):].split("?", 1)[0]
+    if not path or path == ":memory:":
+        return None
+    return Path(path).resolve().parent / ARTIFACTS_DIR
+
+
+def _folder_name(name: str) -> str:
+    safe = "".join(c if c.isalnum() or c in "._-" else "_" for c in name).strip(".")
+    return safe or "experiment"
+
+
+def set_experiment(params: Params) -> Any:
+    """Make tracking.experiment_name the active experiment, creating it if needed; returns it.
+
+    A local sqlite store's experiments are created with their artifacts in
+    <db folder>/mlartifacts/<experiment name>, beside the database, instead of MLflow's
+    default ./mlruns of the working directory the first run happened to start in (a
+    `dvc exp run --temp` copy, deleted afterwards). MLflow records that location absolute:
+    without a server every local location, a relative one too, is resolved against the
+    working directory when the experiment is created and stored as an absolute path, and
+    every run's and logged model's artifact URI is derived from it, so a local sqlite store
+    cannot be moved. A movable store is a served one: `mlflow server --backend-store-uri
+    sqlite:///mlflow.db --artifacts-destination ./mlartifacts` started in the store folder;
+    experiments created through it get mlflow-artifacts:/<id> locations, which the server
+    resolves against its --artifacts-destination (README, "Tracking"). Experiments that
+    exist keep their location (MLflow cannot change it)."""
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    name = params.tracking.experiment_name
+    client = mlflow.MlflowClient()
+    if client.get_experiment_by_name(name) is None:
+        root = local_artifact_root(mlflow.get_tracking_uri())
+        location = None if root is None else str(root / _folder_name(name))
+        try:
+            client.create_experiment(name, artifact_location=location)
+        except MlflowException as exc:  # created meanwhile by a concurrent stage
+            if client.get_experiment_by_name(name) is None:
+                raise TrackingError(f"cannot create MLflow experiment {name!r} "
+                                    f"(tracking.experiment_name): {exc}") from exc
+    return mlflow.set_experiment(name)
+
+
 @contextlib.contextmanager
 def start_run(params: Params, stage: str, run_name: str | None = None) -> Iterator[Any]:
     """An MLflow run tagged with commit, DVC experiment, stage and params hash."""
@@ -245,7 +298,7 @@ def start_run(params: Params, stage: str, run_name: str | None = None) -> Iterat
 
     configure_client(params)
     mlflow.set_tracking_uri(tracking_uri(params))
-    mlflow.set_experiment(params.tracking.experiment_name)
+    set_experiment(params)
     fail_stale_runs(params, stage)
     tags = {
         "git_commit": git_commit(),

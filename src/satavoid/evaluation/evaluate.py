@@ -147,11 +147,13 @@ def run(
         print(f"{name:>11}: success {m['success_rate']:.3f}  collisions {m['collisions']:4d}  "
               f"dv {m['avg_delta_v_mps']:.3f} m/s  eff {m['dv_efficiency']}  ({secs:.1f} s)")
     if log_mlflow:
-        _log_mlflow(params, metrics, metrics_path, notices, timings, run_file)
+        _log_mlflow(params, metrics, metrics_path, notices, timings, run_file, ctrls,
+                    blueprint_dir)
     return metrics
 
 
-def _log_mlflow(params, metrics, metrics_path: Path, notices, timings, run_file: Path) -> None:
+def _log_mlflow(params, metrics, metrics_path: Path, notices, timings, run_file: Path,
+                ctrls=(), blueprint_dir=None) -> None:
     try:
         import mlflow
 
@@ -159,6 +161,15 @@ def _log_mlflow(params, metrics, metrics_path: Path, notices, timings, run_file:
             log_metrics_flat(metrics)
             log_metrics_flat({k: {"eval_seconds": v} for k, v in timings.items()})
             mlflow.log_artifact(str(metrics_path))
+            from satavoid.mlflow_models import log_blueprint_datasets, register_evaluated_policies
+
+            log_blueprint_datasets(params, blueprint_dir, splits=["eval"],
+                                   episodes_used={"eval": params.evaluation.episodes})
+            try:  # the registry must not lose the evaluation run nor its pointer file
+                register_evaluated_policies(params, ctrls, metrics)
+            except Exception as exc:  # noqa: BLE001
+                mlflow.set_tag("registry_error", str(exc)[:5000])
+                print(f"WARNING: model registration failed ({exc})")
             if notices:
                 mlflow.set_tag("notices", "; ".join(notices)[:5000])
             info = {"run_id": run.info.run_id, "tracking_uri": tracking_uri(params)}

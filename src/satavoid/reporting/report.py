@@ -42,15 +42,16 @@ TABLE_TITLES = {
     "paper_comparison": "Comparison with the paper",
 }
 FIGURE_TITLES = {
-    "success_collision_rates": "Success and collision rates",
+    "success_collision_rates": "Episode outcomes (mission success; the paper's success rate)",
     "cumulative_dv": "Cumulative delta-v",
     "min_distance": "Minimum distance over time",
     "reward_dv_kde": "Reward vs delta-v (joint KDE)",
-    "trajectories": "Sample agent trajectories",
+    "trajectories": "Offset from the slot (RTN)",
     "avoidance_sample": "Avoidance sample",
     "collision_sample": "Collision sample",
     "dv_vs_bound": "Delta-v against its lower bound",
     "training_curves": "Training curves",
+    "risk": "Collision probability of the flown trajectories",
 }
 
 

@@ -330,6 +330,12 @@ def run_training(spec: AlgoSpec, params: Params, out_dir: str | Path | None = No
         for name in ("model.zip", "selected.json", "progress.csv", "validation.csv"):
             mlflow.log_artifact(str(stage_dir / name), artifact_path="model" if
                                 name.endswith(".zip") else None)
+        from satavoid.mlflow_models import log_blueprint_datasets, log_policy_model
+
+        log_policy_model(stage_dir / "model.zip", params, algo)  # pyfunc "policy" + its head
+        # training draws its episodes from per-env streams; validation uses the split's own
+        log_blueprint_datasets(params, splits=["validation"], required=False,
+                               episodes_used={"validation": tr.validation_episodes})
         run_id = run.info.run_id
         replace_path(stage_dir, out_dir)  # last: the old model stays until all succeeded
 
