@@ -182,6 +182,41 @@ stages:
       - reports/README.md:
           cache: false
 
+  # the operational GEO profile (docs/operational.md): independent of the paper branch;
+  # classical controllers for now (the learned ones come with issue 18)
+  evaluate_operational:
+    cmd: python pipeline/evaluate_operational.py
+    deps:
+      - pipeline/evaluate_operational.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/fileio.py
+      - src/satavoid/operational
+      - src/satavoid/astro
+      - src/satavoid/risk
+      - src/satavoid/reporting
+    params:
+      - operational
+      - report.dpi
+      - report.sample_episodes
+      - risk.cdm.originator
+    outs:
+      - reports/operational/metrics.json:
+          cache: false
+      - reports/operational/table.md:
+          cache: false
+      - reports/operational/table.csv:
+          cache: false
+      - reports/operational/table.tex:
+          cache: false
+      - reports/operational/figures:
+          cache: false
+      - reports/operational/cdm:
+          cache: false
+    metrics:
+      - reports/operational/headline.json:
+          cache: false
+
 plots:
   - success_rate:
       template: bar_horizontal
@@ -223,3 +258,4 @@ plots:
         reports/plots/training/ppo_validation.csv: success_rate
         reports/plots/training/dqn_validation.csv: success_rate
   - reports/figures
+  - reports/operational/figures

@@ -34,3 +34,6 @@ training:
 evaluation:
   batch_size: 24
   row_group_rows: 5000
+operational:
+  events: 60
+  chunk_events: 60

@@ -183,3 +183,15 @@ def test_determinism_and_chunk_independence(ev):
         y = getattr(ev, name)
         y = y[:, 5:9] if name == "threat_r_win" else y[5:9]
         np.testing.assert_array_equal(x, y)
+
+
+def test_fly_leaves_the_events_unchanged(ev):
+    """Flying from the final CDM (no burn: k0 = K - 1) twice gives the same result and does
+    not move the events' CDM states (it once advanced a view of them in place)."""
+    e = S.generate(CFG, np.arange(4))  # the generator's own layout (a _subset copies)
+    before_r, before_v = e.agent_r_cdm.copy(), e.agent_v_cdm.copy()
+    zero = np.zeros((4, ev.tl.n_cdm, 3))
+    a, b = fly(e, zero, CFG), fly(e, zero, CFG)
+    np.testing.assert_array_equal(a["r_tca"], b["r_tca"])
+    np.testing.assert_array_equal(e.agent_r_cdm, before_r)
+    np.testing.assert_array_equal(e.agent_v_cdm, before_v)

@@ -334,5 +334,5 @@ def _operational_eval_options(ap: argparse.ArgumentParser) -> None:
 
 register(Subcommand("operational-eval", "the operational GEO conjunction profile: classical "
                     "controllers on operational.events events -> --out (metrics.json, "
-                    "table.md)", _operational_eval_options,
+                    "headline.json, table.*, figures/, cdm/)", _operational_eval_options,
                     "satavoid.operational.evaluate:cli_run"))

@@ -706,10 +706,29 @@ class ThrusterConfig(_Model):
     isp_s: PosFloat
 
 
+class OperationalEnvConfig(_Model):
+    """The operational env for learned controllers (satavoid.operational.env): actions,
+    reward coefficients, the training event stream."""
+
+    seed: Seed = 4005  # training stream (the evaluation uses operational.seed)
+    dv_max_mps: PosFloat = 0.002  # per RTN component and decision (rule burns 0.1-0.5 mm/s)
+    deadband: Annotated[Float, Field(ge=0, lt=1)] = 0.005  # |a| below it: no burn
+    fuel_budget_kg: PosFloat = 0.1
+    w_risk: NonNegFloat = 1.0  # per decade of final Pc above 10^risk_log10_floor
+    risk_log10_floor: Float = -5.0
+    w_missed: NonNegFloat = 2.0  # final Pc above operational's action threshold
+    w_dv_per_cmps: NonNegFloat = 1.0
+    w_manoeuvre: NonNegFloat = 0.05
+    w_collision: NonNegFloat = 100.0
+    w_box: NonNegFloat = 10.0
+    pool_events: PosInt | None = None  # None: fresh events; n: the stream cycles over n
+
+
 class OperationalConfig(_Model):
     """The `operational` GEO conjunction profile (docs/operational.md): days of warning, a
     CDM every few hours with a shrinking covariance, cm/s manoeuvres with real thrusters."""
 
+    env: OperationalEnvConfig = OperationalEnvConfig()
     seed: Seed = 4004
     events: PosInt = 10000  # evaluation events (one threat each)
     chunk_events: PosInt = 1000  # events propagated together (memory ~ 25 MB per 1000)

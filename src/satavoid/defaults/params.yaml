@@ -266,6 +266,19 @@ risk:
     originator: SATAVOID
     out_dir: data/cdm
 operational:
+  env:  # the env for learned controllers (satavoid.operational.env)
+    seed: 4005
+    dv_max_mps: 0.002
+    deadband: 0.005
+    fuel_budget_kg: 0.1
+    w_risk: 1.0
+    risk_log10_floor: -5.0
+    w_missed: 2.0
+    w_dv_per_cmps: 1.0
+    w_manoeuvre: 0.05
+    w_collision: 100.0
+    w_box: 10.0
+    pool_events: null
   seed: 4004
   events: 10000
   chunk_events: 1000

@@ -18,8 +18,6 @@ at the box centre) against +- box_half_width_deg.
 from __future__ import annotations
 
 import argparse
-import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -65,8 +63,10 @@ def fly(ev, dv, cfg, fm=None):
         mass = mass * np.exp(-mag[:, k] / ve)
     fuel = cfg.mass_kg - mass
     acc_k = np.where(has[..., None], dv / np.maximum(nsteps, 1)[..., None] / tl.dt_s, 0.0)
-    r = np.ascontiguousarray(ev.agent_r_cdm[:, k0])
-    v = np.ascontiguousarray(ev.agent_v_cdm[:, k0])
+    # copies: ascontiguousarray of an already contiguous slice is a view, and the flight
+    # below advances r, v in place (it overwrote the events' CDM states)
+    r = np.array(ev.agent_r_cdm[:, k0], dtype=float, order="C", copy=True)
+    v = np.array(ev.agent_v_cdm[:, k0], dtype=float, order="C", copy=True)
     owner = np.zeros(n, np.int64)
     tables = np.ascontiguousarray(table[None])
     t = np.array([tl.t_cdm_s[k0]])
@@ -159,16 +159,26 @@ def _subset(ev, rows):
     return type(ev)(**kw)
 
 
-def evaluate(cfg, n_events: int | None = None, controllers=CLASSICAL, fm=None):
-    """Records {controller: {field: (N,) array}} over events 0 .. n_events - 1."""
+def evaluate(cfg, n_events: int | None = None, controllers=CLASSICAL, fm=None, *,
+             keep_dv: bool = False, progress=None):
+    """Records {controller: {field: (N,) array}} over events 0 .. n_events - 1.
+
+    keep_dv: also keep each controller's burns per CDM time as field "dv_cdm_mps"
+    (N, K, 3) (the decision-time figure and the sample events need them). progress: an
+    object with update(n) (e.g. tqdm), told the number of events of each finished chunk."""
     n_events = cfg.events if n_events is None else int(n_events)
     acc: dict[str, dict[str, list]] = {c: {} for c in controllers}
     for i0 in range(0, n_events, cfg.chunk_events):
         ev = S.generate(cfg, np.arange(i0, min(n_events, i0 + cfg.chunk_events)), fm)
         for c, rec in evaluate_chunk(ev, cfg, controllers, fm).items():
             for k, v in rec.items():
-                if k != "dv_rows":
+                if k == "dv_rows":
+                    if keep_dv:
+                        acc[c].setdefault("dv_cdm_mps", []).append(v)
+                else:
                     acc[c].setdefault(k, []).append(v)
+        if progress is not None:
+            progress.update(ev.n)
     return {c: {k: np.concatenate(v) for k, v in d.items()} for c, d in acc.items()}
 
 
@@ -188,7 +198,10 @@ def _mean(x):
     if len(x) < 2:
         return {"mean": m, "ci95": [m, m], "n": 1}
     h = float(stats.t.ppf(0.975, len(x) - 1) * np.std(x, ddof=1) / np.sqrt(len(x)))
-    return {"mean": m, "ci95": [m - h, m + h], "n": int(len(x))}
+    lo = m - h
+    if (x >= 0).all():  # a non-negative quantity (Pc, delta-v, lead time): no negative bound
+        lo = max(lo, 0.0)
+    return {"mean": m, "ci95": [lo, m + h], "n": int(len(x))}
 
 
 def metrics(records, cfg, seed: int = 0) -> dict:
@@ -271,23 +284,15 @@ def cli_options(ap: argparse.ArgumentParser) -> None:
 
 
 def cli_run(args: argparse.Namespace) -> int:
+    """`satavoid operational-eval`: the whole operational report (`report.run_stage`)."""
     from satavoid.config import resolve_params
+    from satavoid.operational.report import run_stage
 
     params = resolve_params(args.params)
-    cfg = params.operational
     names = tuple(x for x in args.controllers.split(",") if x)
     unknown = [x for x in names if x not in CONTROLLERS]
-    if unknown:
-        raise SystemExit(f"operational-eval: unknown controller(s) {unknown}; valid: "
-                         f"{sorted(CONTROLLERS)}")
-    t0 = time.perf_counter()
-    rec = evaluate(cfg, args.events, names)
-    m = metrics(rec, cfg, cfg.seed)
-    dt = time.perf_counter() - t0
-    n = len(next(iter(rec.values()))["event"])
-    info = {"events": n, "seed": cfg.seed, "thruster": cfg.thruster, "wall_s": round(dt, 1)}
-    out = params.path("reports/operational") if args.out is None else Path(args.out)
-    j, t = write_report(m, out, info)
-    print(Path(t).read_text())
-    print(json.dumps(info))
+    if unknown or not names:
+        raise SystemExit(f"operational-eval: unknown controller(s) {unknown or names}; "
+                         f"valid: {sorted(CONTROLLERS)}")
+    run_stage(params, out_dir=args.out, n_events=args.events, controllers=names)
     return 0
