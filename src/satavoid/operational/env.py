@@ -36,6 +36,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from satavoid.astro import constants as AC
 from satavoid.astro import dynamics as D
+from satavoid.env.vec_env import SatAvoidVecEnv
 from satavoid.operational import evaluate as E
 from satavoid.operational import scenario as S
 from satavoid.risk.pc import pc_foster
@@ -494,25 +495,11 @@ class OperationalVecEnv(VecEnv):
             obs = self.core.observe()
         return obs, res.reward.astype(np.float32), done, infos
 
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self, attr_name)] * len(self._indices(indices))
-
-    def set_attr(self, attr_name, value, indices=None) -> None:
-        setattr(self, attr_name, value)
-
-    def env_method(self, method_name, *args, indices=None, **kwargs):
-        out = getattr(self, method_name)(*args, **kwargs)
-        return [out] * len(self._indices(indices))
-
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False] * len(self._indices(indices))
-
-    def _indices(self, indices):
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, int):
-            return [indices]
-        return list(indices)
+    # one batched env in one process: the same attribute / method plumbing as the paper
+    # profile's SatAvoidVecEnv (every "sub-env" is this object)
+    close = SatAvoidVecEnv.close
+    get_attr = SatAvoidVecEnv.get_attr
+    set_attr = SatAvoidVecEnv.set_attr
+    env_method = SatAvoidVecEnv.env_method
+    env_is_wrapped = SatAvoidVecEnv.env_is_wrapped
+    _indices = SatAvoidVecEnv._indices
