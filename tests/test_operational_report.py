@@ -67,7 +67,7 @@ def test_stage_writes_every_file(runs):
 def test_two_runs_are_byte_identical(runs):
     a, b = runs
     for rel in sorted(_files(a)):
-        if rel.endswith((".json", ".csv", ".md", ".tex", ".kvn")):
+        if rel.endswith((".json", ".csv", ".md", ".tex", ".kvn", ".svg")):
             assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
 
 

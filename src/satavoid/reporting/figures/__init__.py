@@ -177,8 +177,6 @@ def render_all(ctx: FigureContext, names: Sequence[str] = FIGURES) -> dict[str, 
     out: dict[str, list[Path]] = {}
     with plt.rc_context():
         sns.set_theme(context="notebook", style="whitegrid")
-        plt.rcParams["svg.hashsalt"] = "satavoid-report"
-        plt.rcParams["svg.fonttype"] = "path"
         for name in names:
             try:
                 out[name] = RENDERERS[name](ctx)

@@ -206,7 +206,10 @@ def save(fig: plt.Figure, out_dir: Path, name: str, dpi: int) -> list[Path]:
         tmp = out_dir / f".{name}.{ext}.tmp"
         meta = {"Date": None} if ext == "svg" else None
         try:
-            fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches=bbox, metadata=meta)
+            # a fixed salt for the SVG element ids and text as paths: the same figure gives
+            # the same bytes, in every report that saves through here
+            with plt.rc_context({"svg.hashsalt": "satavoid-report", "svg.fonttype": "path"}):
+                fig.savefig(tmp, format=ext, dpi=dpi, bbox_inches=bbox, metadata=meta)
             os.replace(tmp, path)
         finally:
             tmp.unlink(missing_ok=True)
