@@ -350,7 +350,10 @@ def test_sb3_policy_acts_deterministically_on_the_observation(params, tmp_path, 
             return np.zeros(self.observation_space.shape, np.float32), 0.0, True, False, {}
 
     if algo == "ppo":
-        model = PPO("MlpPolicy", Stub(), n_steps=8, batch_size=8, seed=0, device="cpu")
+        from satavoid.controllers.policies import DeadbandPolicy
+
+        model = PPO(DeadbandPolicy, Stub(), n_steps=8, batch_size=8, seed=0, device="cpu",
+                    policy_kwargs={"action_deadband": params.training.ppo.action_deadband})
     else:
         model = DQN("MlpPolicy", Stub(), learning_starts=0, buffer_size=100, seed=0,
                     device="cpu")
@@ -366,7 +369,10 @@ def test_sb3_policy_acts_deterministically_on_the_observation(params, tmp_path, 
     ref, _ = model.predict(observe(core), deterministic=True)
     if algo == "dqn":
         ref = dqn_action_table(params.training.dqn.a0)[ref]
-    else:  # the PPO head: clip, then the throttle deadband (params.yaml: 0.05)
-        ref = deadband(np.asarray(ref, dtype=float), params.training.ppo.action_deadband)
+    else:  # the PPO head: the model's predict applied the throttle deadband itself
+        mean = model.policy.get_distribution(model.policy.obs_to_tensor(observe(core))[0])
+        raw = np.clip(mean.mode().detach().numpy(), -1, 1)
+        np.testing.assert_array_equal(
+            ref, deadband(raw, params.training.ppo.action_deadband))
     np.testing.assert_allclose(a, np.clip(ref, -1, 1))
     np.testing.assert_array_equal(pol.act(core), a)

@@ -140,7 +140,10 @@ def test_pyfunc_reproduces_sb3policy_bit_for_bit(params, zips, logged, algo):
     frame = pd.DataFrame(obs, columns=[f"o{i}" for i in range(obs.shape[1])])
     assert np.array_equal(model.predict(frame), ref)
     raw, _ = pol.model.predict(obs, deterministic=True)
-    if algo == "ppo":  # the deadband is part of the model: exact zeros where |raw| <= 0.05
+    if algo == "ppo":  # the Gaussian mean, before the model's own deadband
+        mode = pol.model.policy.get_distribution(pol.model.policy.obs_to_tensor(obs)[0]).mode()
+        raw = np.clip(mode.detach().numpy(), -1, 1)
+        # the deadband is part of the model: exact zeros where |raw| <= 0.05
         inside = np.abs(raw) <= params.training.ppo.action_deadband
         assert inside.any() and (~inside).any()
         assert (got[inside] == 0).all() and (got[~inside] != 0).all()

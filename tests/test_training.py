@@ -293,9 +293,11 @@ def test_deadband_values():
 
 
 def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monkeypatch):
-    """The throttle the env receives in training is head(policy output), and validation and
-    SB3Policy (evaluation) map the policy's deterministic output through that same head."""
-    from satavoid.controllers.learned import SB3Policy, action_head
+    """The throttle the env receives in training is deadband(raw sample); the saved policy
+    (DeadbandPolicy) applies that same deadband to its deterministic output, and validation
+    and SB3Policy (evaluation) fly exactly what the model predicts."""
+    from satavoid.controllers.learned import SB3Policy, sample_head
+    from satavoid.controllers.policies import DeadbandPolicy
     from satavoid.env.action import deadband
     from satavoid.env.core import BatchedCore
     from satavoid.env.observation import observe
@@ -305,7 +307,7 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
                          ppo={"total_timesteps": 256, "n_envs": 2, "n_steps": 64,
                               "batch_size": 32, "n_epochs": 1, "net_arch": [16],
                               "action_deadband": 0.4})
-    head = action_head(params, "ppo")
+    head = sample_head(params, "ppo")
     base = SatAvoidVecEnv(params, 2, seed=3)
     env = ActionHeadVecEnv(base, head)
     env.reset()
@@ -316,13 +318,16 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     env.step_wait()
 
     model = ppo.make_model(params, env)
+    assert isinstance(model.policy, DeadbandPolicy) and model.policy.action_deadband == 0.4
     path = save_model(model, tmp_path / "m.zip", params, "ppo")
     core = BatchedCore(params, 3, "eval")
     core.load(np.arange(3), common.validation_blueprints(params, 3))
     obs = observe(core)
-    out = model.predict(obs, deterministic=True)[0]
-    want = deadband(out, 0.4)
-    assert not np.array_equal(want, np.clip(out, -1, 1))  # the head changes something
+    mean = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).mode()
+    mean = np.clip(mean.detach().numpy(), -1, 1)
+    want = deadband(mean, 0.4)
+    assert not np.array_equal(want, mean)  # the head changes something
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], want)
     np.testing.assert_array_equal(SB3Policy(params, path, "ppo").act(core), want)
     np.testing.assert_array_equal(common.Validator(params, 3, "ppo").actions(model, obs), want)
 

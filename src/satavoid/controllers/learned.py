@@ -1,11 +1,18 @@
 """Learned policies: a stable-baselines3 PPO or DQN checkpoint acting on the observation.
 
 The policy acts deterministically (model.predict(obs, deterministic=True)) on
-`satavoid.env.observation.observe(core)`, batched over the core's episodes. `action_head`
-maps what the network outputs to the commanded throttle (commanded frame, [-1, 1]^3), the
-same function in training (the VecEnv wrapper), validation and evaluation: PPO's output
-goes through `satavoid.env.action.deadband(a, training.ppo.action_deadband)`; DQN's is an
-index into `dqn_action_table(a0)`, the paper's discrete set {0, +-a0 e_x, +-a0 e_y, +-a0 e_z}.
+`satavoid.env.observation.observe(core)`, batched over the core's episodes.
+
+Two heads, one function each:
+- `sample_head(params, algo)`: what the TRAINING env does with a raw policy sample
+  (SatAvoidVecEnv via ActionHeadVecEnv): PPO's Gaussian sample goes through
+  `satavoid.env.action.deadband(a, training.ppo.action_deadband)`; DQN's index through
+  `dqn_action_table(a0)`, the paper's discrete set {0, +-a0 e_x, +-a0 e_y, +-a0 e_z}.
+- `action_head(params, algo)`: what `model.predict` output becomes (validation,
+  evaluation, the MLflow pyfunc). A PPO model is a `satavoid.controllers.policies.
+  DeadbandPolicy`: its predict already applies the deadband (a saved model is the whole
+  policy: plain `PPO.load` + the gymnasium env fly what the pipeline evaluated), so its head
+  is the [-1, 1] clip; DQN's is the action table.
 """
 
 from __future__ import annotations
@@ -37,13 +44,24 @@ def table_head(table: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     return lambda out: table[np.asarray(out).reshape(-1).astype(np.int64)]
 
 
-def action_head(params, algo: str) -> Callable[[np.ndarray], np.ndarray]:
-    """Network output (batch of PPO actions or DQN indices) -> throttle (n, 3) in [-1, 1]."""
+def sample_head(params, algo: str) -> Callable[[np.ndarray], np.ndarray]:
+    """Raw policy sample (training rollouts: PPO Gaussian samples or DQN indices) ->
+    throttle (n, 3) in [-1, 1]."""
     if algo == "dqn":
         return table_head(dqn_action_table(params.training.dqn.a0))
     if algo == "ppo":
         width = float(params.training.ppo.action_deadband)
         return lambda out: deadband(np.asarray(out, dtype=float).reshape(-1, 3), width)
+    raise ValueError(f"unknown algo {algo!r}; expected one of {ALGOS}")
+
+
+def action_head(params, algo: str) -> Callable[[np.ndarray], np.ndarray]:
+    """`model.predict` output -> throttle (n, 3) in [-1, 1]: DQN's action table; for PPO
+    the clip only (DeadbandPolicy.predict has applied the deadband)."""
+    if algo == "dqn":
+        return table_head(dqn_action_table(params.training.dqn.a0))
+    if algo == "ppo":
+        return lambda out: np.clip(np.asarray(out, dtype=float).reshape(-1, 3), -1.0, 1.0)
     raise ValueError(f"unknown algo {algo!r}; expected one of {ALGOS}")
 
 

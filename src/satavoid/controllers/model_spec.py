@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 SPEC_FILE = "satavoid.json"
-SPEC_VERSION = 1
+SPEC_VERSION = 2  # 2: a PPO zip's policy is DeadbandPolicy (the action head in the model)
 # params keys whose value changes what the policy observes or what its output does
 COMMON_KEYS = (
     "env.observation",
@@ -81,10 +81,32 @@ def read_spec(path: str | Path) -> tuple[dict[str, Any] | None, str | None]:
             data = json.loads(zf.read("data")) if "data" in names else {}
     except (zipfile.BadZipFile, OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelSpecError(f"{path} is not a readable SB3 model zip ({exc})") from None
-    module = str(data.get("policy_class", {}).get("__module__", ""))
+    module = policy_module(data)
     implied = {"stable_baselines3.dqn.policies": "dqn",
-               "stable_baselines3.common.policies": "ppo"}.get(module)
+               "stable_baselines3.common.policies": "ppo",
+               "satavoid.controllers.policies": "ppo"}.get(module)
     return spec, implied
+
+
+def policy_module(data: dict) -> str:
+    """The module of the policy class an SB3 zip's "data" records."""
+    return str(data.get("policy_class", {}).get("__module__", ""))
+
+
+def _ppo_head(path: Path, spec: dict) -> None:
+    """A PPO zip must hold a DeadbandPolicy whose saved width is the recorded one."""
+    with zipfile.ZipFile(path) as zf:
+        data = json.loads(zf.read("data"))
+    if policy_module(data) != "satavoid.controllers.policies":
+        raise ModelSpecError(
+            f"{path}: its policy is {policy_module(data) or '<unknown>'}, not satavoid's "
+            "DeadbandPolicy (the action deadband lives in the model); train it with "
+            "`dvc repro train_ppo` (satavoid.training.ppo.make_model)")
+    width = data.get("policy_kwargs", {}).get("action_deadband")
+    want = spec["keys"].get("training.ppo.action_deadband")
+    if width != want:
+        raise ModelSpecError(f"{path}: its policy's action_deadband is {width!r}, its spec "
+                             f"records training.ppo.action_deadband {want!r}")
 
 
 def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:
@@ -105,6 +127,14 @@ def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:
         raise ModelSpecError(
             f"{path} is a {str(spec.get('algo')).upper()} model, not {algo.upper()}: "
             f"models/{algo}/ must hold what `dvc repro train_{algo}` writes")
+    if int(spec.get("spec_version", 0)) < SPEC_VERSION:
+        raise ModelSpecError(
+            f"{path} was written by an older train_{algo} (model spec version "
+            f"{spec.get('spec_version')}, this code needs {SPEC_VERSION}: "
+            + ("the action deadband now lives in the model's policy" if algo == "ppo"
+               else "the spec changed") + f"); retrain with `dvc repro train_{algo}`")
+    if algo == "ppo":
+        _ppo_head(path, spec)
     want = model_spec(params, algo)
     diffs = [f"{k}: model trained with {spec['keys'].get(k, '<absent>')!r}, params have "
              f"{v!r}" for k, v in want["keys"].items() if spec["keys"].get(k, object()) != v]

@@ -3,8 +3,9 @@
 Hyperparameters from params.training.ppo (paper: pi and vf MLPs [256, 256, 128], n_steps
 2048, batch 256, 10 epochs, lr 3e-4 constant, ent 0.01, vf 0.5, max_grad_norm 0.5,
 gamma 0.995, gae_lambda 0.95, clip 0.2, target_kl 0.01, 8 envs, CPU, 1,000,000 steps).
-The policy's actions reach the env through the PPO action head (training.ppo.action_deadband,
-satavoid.env.action), the same head validation and evaluation use.
+The policy is `satavoid.controllers.policies.DeadbandPolicy` (MlpPolicy + the throttle
+deadband training.ppo.action_deadband, satavoid.env.action): its deterministic predict is
+the throttle flown; training rollouts send raw samples through the same deadband.
 Curriculum, validation, tracking, checkpoints and outputs: satavoid.training.common.
 SB3 trains whole rollouts, so the run ends at the first multiple of n_steps * n_envs at or
 past total_timesteps (1,015,808 for the defaults).
@@ -18,7 +19,8 @@ from pathlib import Path
 from stable_baselines3 import PPO
 
 from satavoid.config import Params, resolve_params
-from satavoid.controllers.learned import action_head
+from satavoid.controllers.learned import sample_head
+from satavoid.controllers.policies import DeadbandPolicy
 from satavoid.env.vec_env import ActionHeadVecEnv
 from satavoid.training.common import AlgoSpec, TrainResult, run_training
 
@@ -27,7 +29,7 @@ def make_model(params: Params, env, tensorboard_log: str | None = None) -> PPO:
     c = params.training.ppo
     arch = list(c.net_arch)
     return PPO(
-        "MlpPolicy",
+        DeadbandPolicy,  # SB3's MlpPolicy + the deadband, saved in the zip
         env,
         learning_rate=c.learning_rate,
         n_steps=c.n_steps,
@@ -40,7 +42,8 @@ def make_model(params: Params, env, tensorboard_log: str | None = None) -> PPO:
         vf_coef=c.vf_coef,
         max_grad_norm=c.max_grad_norm,
         target_kl=c.target_kl,
-        policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "log_std_init": c.log_std_init},
+        policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "log_std_init": c.log_std_init,
+                       "action_deadband": c.action_deadband},
         tensorboard_log=tensorboard_log,
         seed=c.seed,
         device="cpu",
@@ -54,7 +57,7 @@ def load_model(path: str | Path, env=None) -> PPO:
 
 
 def spec(params: Params) -> AlgoSpec:
-    head = action_head(params, "ppo")
+    head = sample_head(params, "ppo")  # raw Gaussian samples -> throttle
     return AlgoSpec(name="ppo", cfg=params.training.ppo, make_model=make_model,
                     load_model=load_model, wrap_env=lambda env: ActionHeadVecEnv(env, head),
                     log_every=None, tb_log_interval=1)

@@ -1,0 +1,58 @@
+"""SB3 policies that carry their whole action head, so a saved model is the policy.
+
+`DeadbandPolicy` is SB3's `ActorCriticPolicy` (PPO's "MlpPolicy") plus two things that used
+to live outside the model, in the evaluator:
+
+- the throttle deadband (`satavoid.env.action.deadband`, width `action_deadband`, a policy
+  kwarg saved in the zip): `predict` returns the throttle the env is to fly, so
+  `PPO.load("models/ppo/model.zip").predict(obs, deterministic=True)` stepping
+  `gymnasium.make("satavoid/SatAvoid-v0")` flies exactly what the pipeline evaluated;
+- batch invariance of the deterministic action: torch's CPU matmul picks kernels by batch
+  size, so the mean action of one observation differs in the last bits (~1e-7) when it is
+  computed inside a batch of 250 (the evaluator) rather than alone (a single env), and a
+  trajectory then drifts away from the evaluated one. Deterministic `_predict` therefore
+  runs the network one observation at a time: the same kernels whatever the batch.
+
+Training is unchanged: SB3's rollouts call `forward` (stochastic samples; the raw sample is
+what the buffer's log-probability needs) and the training VecEnv applies the same
+`deadband` to what it is sent (`ActionHeadVecEnv`). Loading needs `satavoid` importable (the
+zip names this class).
+"""
+
+from __future__ import annotations
+
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+
+from satavoid.env.action import deadband
+
+
+class DeadbandPolicy(ActorCriticPolicy):
+    def __init__(self, *args, action_deadband: float = 0.0, **kwargs):
+        if not 0.0 <= float(action_deadband) < 1.0:
+            raise ValueError(f"action_deadband must be in [0, 1), got {action_deadband}")
+        self.action_deadband = float(action_deadband)
+        super().__init__(*args, **kwargs)
+
+    def _get_constructor_parameters(self) -> dict:
+        data = super()._get_constructor_parameters()
+        data["action_deadband"] = self.action_deadband
+        return data
+
+    def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
+        if not deterministic or observation.shape[0] <= 1:
+            return super()._predict(observation, deterministic)
+        return torch.cat([super(DeadbandPolicy, self)._predict(observation[i:i + 1], True)
+                          for i in range(observation.shape[0])])
+
+    def predict(self, observation, state=None, episode_start=None, deterministic=False):
+        actions, state = super().predict(observation, state, episode_start, deterministic)
+        return deadband(actions, self.action_deadband), state
+
+
+def head_in_model(model) -> bool:
+    """True when the model's policy applies the action head itself (DeadbandPolicy)."""
+    return isinstance(getattr(model, "policy", None), DeadbandPolicy)
+
+
+__all__ = ["DeadbandPolicy", "head_in_model"]
