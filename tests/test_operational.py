@@ -53,7 +53,7 @@ def test_electric_thruster_selectable_by_name():
 
 # ------------------------------------------------------------------ CDM sequence
 def test_covariance_shrinks_monotonically(ev):
-    for c in (ev.cov_agent, ev.cov_threat):
+    for c in (ev.cov_agent, ev.cov_threat[:, 0]):
         tr = np.trace(c, axis1=-2, axis2=-1)
         assert (np.diff(tr, axis=1) < 0).all()
         ev_ = np.linalg.eigvalsh(c)
@@ -67,7 +67,7 @@ def _maha(x, c):
 def test_truth_spread_and_later_means_match_covariances(ev):
     # truth - first CDM mean ~ N(0, C_0): Mahalanobis^2 ~ chi2(3)
     for truth, mean, cov in ((ev.agent_r_tca, ev.mean_agent, ev.cov_agent),
-                             (ev.threat_r_tca, ev.mean_threat, ev.cov_threat)):
+                             (ev.threat_r_tca[:, 0], ev.mean_threat[:, 0], ev.cov_threat[:, 0])):
         d0 = _maha(truth - mean[:, 0], cov[:, 0])
         assert stats.kstest(d0, "chi2", args=(3,)).pvalue > 1e-3
         dk = _maha(mean[:, 1:] - truth[:, None], cov[:, 1:]).ravel()
@@ -89,13 +89,13 @@ def test_min_norm_burn_against_brute_force(ev):
     rows = np.flatnonzero(ev.pc[:, k] > 1e-4)[:3]
     assert len(rows) >= 2
     target = 1e-5
-    b = min_norm_burn(ev.r_rel[rows, k], ev.v_rel[rows], ev.stm_rv[rows, k],
-                      cov_m2=ev.cov[rows, k], hbr_m=20.0, pc_target=target)
+    b = min_norm_burn(ev.r_rel[rows, 0, k], ev.v_rel[rows, 0], ev.stm_rv[rows, k],
+                      cov_m2=ev.cov[rows, 0, k], hbr_m=20.0, pc_target=target)
     rng = np.random.default_rng(0)
     dirs = rng.standard_normal((4000, 3))
     dirs /= np.linalg.norm(dirs, axis=1)[:, None]
     for i, e in enumerate(rows):
-        g, c, r, v = ev.stm_rv[e, k], ev.cov[e, k], ev.r_rel[e, k], ev.v_rel[e]
+        g, c, r, v = ev.stm_rv[e, k], ev.cov[e, 0, k], ev.r_rel[e, 0, k], ev.v_rel[e, 0]
         after = pc_foster(r - g @ b.dv_mps[i], v, c, 20.0)
         assert after <= target and after > 0.99 * target
         lo, hi = np.zeros(len(dirs)), np.full(len(dirs), 1.0)
@@ -149,9 +149,9 @@ def test_rule_manoeuvres_exactly_above_threshold_and_reaches_target(ev, rec):
     dv = r["dv_rows"]
     assert (np.linalg.norm(dv, axis=-1)[:, np.arange(ev.tl.n_cdm) != k] == 0).all()
     rows = np.flatnonzero(want)
-    after = pc_foster(ev.r_rel[rows, k] - np.einsum("nij,nj->ni", ev.stm_rv[rows, k],
-                                                     dv[rows, k]),
-                      ev.v_rel[rows], ev.cov[rows, k], CFG.hbr_m)
+    after = pc_foster(ev.r_rel[rows, 0, k] - np.einsum("nij,nj->ni", ev.stm_rv[rows, k],
+                                                        dv[rows, k]),
+                      ev.v_rel[rows, 0], ev.cov[rows, 0, k], CFG.hbr_m)
     assert (after < CFG.pc_target).all()
     np.testing.assert_allclose(r["lead_time_h"][rows], 24.0)
 

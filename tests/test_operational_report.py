@@ -199,7 +199,7 @@ def test_cdm_files_parse_with_the_independent_reader(runs):
         assert rel.collision_probability == ev.pc[0, k]
         assert msg.header.creation_date.startswith("2025-03-0")
         sv = msg.body.segments[1].data.state_vector
-        np.testing.assert_allclose(np.array([sv.x, sv.y, sv.z]) * 1e3, ev.mean_threat[0, k],
+        np.testing.assert_allclose(np.array([sv.x, sv.y, sv.z]) * 1e3, ev.mean_threat[0, 0, k],
                                    rtol=1e-14)
 
 

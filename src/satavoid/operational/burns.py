@@ -25,6 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from satavoid.operational.scenario import combined_pc
 from satavoid.risk.frame import encounter_frame
 from satavoid.risk.pc import pc_foster
 
@@ -48,7 +49,8 @@ class _PcExit:
     """Ray exit of the set Pc > target (bisection on pc_foster)."""
 
     def __init__(self, e2, mu0, v_rel, cov, hbr, target):
-        self.e2, self.mu0, self.v, self.c, self.hbr, self.t = e2, mu0, v_rel, cov, hbr, target
+        self.e2, self.mu0, self.v, self.c, self.hbr = e2, mu0, v_rel, cov, hbr
+        self.t = np.broadcast_to(np.asarray(target, float), (len(mu0),))  # per row
         s = np.linalg.eigvalsh(e2 @ cov @ np.swapaxes(e2, -1, -2))
         self.scale = np.sqrt(s[:, -1]) + hbr  # a first bracket length
 
@@ -63,7 +65,7 @@ class _PcExit:
         lo = np.zeros_like(hi)
         for _ in range(MAX_DOUBLINGS):
             p = self.pc(rows, mu0 + hi[:, None] * u)
-            bad = p > self.t
+            bad = p > self.t[rows]
             if not bad.any():
                 break
             lo = np.where(bad, hi, lo)
@@ -73,7 +75,7 @@ class _PcExit:
         for _ in range(BISECTION_STEPS):
             mid = 0.5 * (lo + hi)
             p = self.pc(rows, mu0 + mid[:, None] * u)
-            bad = p > self.t
+            bad = p > self.t[rows]
             lo = np.where(bad, mid, lo)
             hi = np.where(bad, hi, mid)
         return hi
@@ -134,14 +136,16 @@ def _search(exit_fn, rows, minv, n_dir):
 
 
 def min_norm_burn(r_rel_m, v_rel_mps, stm_rv, *, cov_m2=None, hbr_m=None, pc_target=None,
-                  miss_m=None, n_dir: int = 48) -> Burn:
+                  miss_m=None, n_dir: int = 48, u_plane=None) -> Burn:
     """Least-norm burns (B, 3) at t_b for B encounters.
 
     r_rel_m, v_rel_mps (B, 3): the CDM's miss vector (threat - agent) and relative velocity
     at TCA; stm_rv (B, 3, 3): d r_agent(TCA) / d v_agent(t_b). Either the Pc target (with
-    cov_m2 (B, 3, 3) combined covariance, hbr_m) -- Pc after the burn <= pc_target -- or a
-    fixed in-plane miss distance miss_m (the impulsive controller's). Rows already meeting
-    the target get dv = 0 (needed False)."""
+    cov_m2 (B, 3, 3) combined covariance, hbr_m) -- Pc after the burn <= pc_target (a
+    scalar or one per row) -- or a fixed in-plane miss distance miss_m (the impulsive
+    controller's). Rows already meeting the target get dv = 0 (needed False). u_plane
+    (B, 2): skip the direction search and exit along these in-plane unit directions (a
+    warm start, not the least burn)."""
     r = np.asarray(r_rel_m, float).reshape(-1, 3)
     v = np.asarray(v_rel_mps, float).reshape(-1, 3)
     g = np.asarray(stm_rv, float).reshape(-1, 3, 3)
@@ -155,11 +159,16 @@ def min_norm_burn(r_rel_m, v_rel_mps, stm_rv, *, cov_m2=None, hbr_m=None, pc_tar
         if cov_m2 is None or hbr_m is None or pc_target is None:
             raise ValueError("min_norm_burn needs cov_m2, hbr_m and pc_target (or miss_m)")
         c = np.asarray(cov_m2, float).reshape(-1, 3, 3)
-        exit_fn = _PcExit(e2, mu0, v, c, float(hbr_m), float(pc_target))
-        needed = pc_foster(r, v, c, float(hbr_m)) > pc_target
+        tgt = np.asarray(pc_target, float)
+        tgt = float(tgt) if tgt.ndim == 0 else tgt.reshape(-1)
+        exit_fn = _PcExit(e2, mu0, v, c, float(hbr_m), tgt)
+        needed = pc_foster(r, v, c, float(hbr_m)) > tgt
     dmu = np.zeros((len(r), 2))
     rows = np.flatnonzero(needed)
-    if len(rows):
+    if len(rows) and u_plane is not None:
+        u = np.asarray(u_plane, float).reshape(-1, 2)[rows]
+        dmu[rows] = exit_fn(rows, u)[:, None] * u
+    elif len(rows):
         dmu[rows] = _search(exit_fn, rows, minv[rows], int(n_dir))
     dv = np.einsum("bji,bj->bi", a, np.einsum("bij,bj->bi", minv, dmu))
     return Burn(dv, needed, dmu)
@@ -192,3 +201,158 @@ def grid_cost_mps(grid: RayGrid, stm_rv) -> np.ndarray:
     minv = np.linalg.inv(a @ np.swapaxes(a, -1, -2))
     w = np.sqrt(np.einsum("ji,nik,jk->nj", grid.u, minv, grid.u))
     return np.min(grid.lam_m * w, axis=1)
+
+
+# --------------------------------------------------------------------------- several threats
+FIXED_POINT_STEPS = 30  # per-threat target updates of min_norm_burn_multi
+SCALE_DOUBLINGS = 60
+
+
+def combined_after(r_rel_m, v_rel_mps, stm_rv, cov_m2, active, hbr_m, dv_mps):
+    """Combined Pc (B,) of B events with M threats after the burns dv (B, 3) (linear
+    model: every threat's miss moves by -G dv); r_rel, v_rel (B, M, 3), cov (B, M, 3, 3),
+    active (B, M)."""
+    b, m = active.shape
+    shift = np.einsum("bij,bj->bi", stm_rv, dv_mps)
+    pc = pc_foster((r_rel_m - shift[:, None]).reshape(-1, 3), v_rel_mps.reshape(-1, 3),
+                   cov_m2.reshape(-1, 3, 3), float(hbr_m)).reshape(b, m)
+    return combined_pc(np.where(active, pc, 0.0), axis=1)
+
+
+def _scale_to(feasible, dv):
+    """Smallest factor s >= 1 (doubling, then bisection) with feasible(s dv); rows (B,)
+    already feasible keep s = 1. Returns s (B,) (inf where no doubling made it feasible)."""
+    n = len(dv)
+    ok = feasible(np.ones(n), np.arange(n))
+    s = np.ones(n)
+    rows = np.flatnonzero(~ok & (np.linalg.norm(dv, axis=1) > 0))
+    s[np.flatnonzero(~ok & (np.linalg.norm(dv, axis=1) == 0))] = np.inf
+    if not len(rows):
+        return s
+    lo = np.ones(len(rows))
+    hi = 2.0 * lo
+    good = np.zeros(len(rows), bool)
+    for _ in range(SCALE_DOUBLINGS):
+        good = feasible(hi, rows)
+        if good.all():
+            break
+        lo = np.where(good, lo, hi)
+        hi = np.where(good, hi, 2.0 * hi)
+    for _ in range(BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        g = feasible(mid, rows)
+        lo = np.where(g, lo, mid)
+        hi = np.where(g, mid, hi)
+    s[rows] = np.where(good, hi, np.inf)
+    return s
+
+
+def min_norm_burn_multi(r_rel_m, v_rel_mps, stm_rv, cov_m2, active, hbr_m, pc_target,
+                        n_dir: int = 48) -> np.ndarray:
+    """Burns (B, 3) at t_b bringing the combined Pc 1 - prod(1 - Pc_i) of B events with M
+    threats to <= pc_target (linear model), near-least delta-v. Candidates: every active
+    threat i with Pc_i > pc_target / 10 before the burn (with M <= 3 threats the one
+    carrying the most risk is always one). For each, its single-threat least-norm burn
+    (`min_norm_burn`) to a target tau_i (first pc_target Pc_i / combined), tau_i lowered
+    (tau <- 0.999 tau pc_target / combined, along the found in-plane direction) until the
+    combined Pc meets the target, the direction searched again at the final tau (kept if
+    it meets the target and is smaller), then scaled along its direction if still needed;
+    the least of the candidates. When one threat carries the risk this is its own
+    least-norm burn to the target less the others' share; never below max_i of the
+    single-threat burns to pc_target (a lower bound). Rows already meeting the target get
+    0. r_rel, v_rel (B, M, 3), stm_rv (B, 3, 3), cov (B, M, 3, 3), active (B, M)."""
+    r = np.asarray(r_rel_m, float)
+    v = np.asarray(v_rel_mps, float)
+    g = np.asarray(stm_rv, float)
+    c = np.asarray(cov_m2, float)
+    act = np.asarray(active, bool)
+    b, m = act.shape
+    t = float(pc_target)
+
+    def comb(dv, rows):
+        return combined_after(r[rows], v[rows], g[rows], c[rows], act[rows], hbr_m, dv)
+
+    pc0 = np.where(act, pc_foster(r.reshape(-1, 3), v.reshape(-1, 3), c.reshape(-1, 3, 3),
+                                  float(hbr_m)).reshape(b, m), 0.0)
+    c0 = combined_pc(pc0, axis=1)
+    need = c0 > t
+    # candidate pairs (row, threat), all solved together
+    pr, pi = np.nonzero(need[:, None] & act & (pc0 > 0.1 * t))
+    best = np.zeros((b, 3))
+    cost = np.where(need, np.inf, 0.0)
+    if len(pr):
+
+        def solve(tau, sub, u=None):
+            rr, ii = pr[sub], pi[sub]
+            o = min_norm_burn(r[rr, ii], v[rr, ii], g[rr], cov_m2=c[rr, ii], hbr_m=hbr_m,
+                              pc_target=tau, n_dir=n_dir, u_plane=u)
+            return o.dv_mps, o.dmu_m
+
+        tau = t * pc0[pr, pi] / c0[pr]
+        dv, dmu = solve(tau, np.arange(len(pr)))
+        nrm = np.linalg.norm(dmu, axis=1, keepdims=True)
+        u = np.where(nrm > 0, dmu / np.maximum(nrm, 1e-300), np.array([1.0, 0.0]))
+        cb = comb(dv, pr)
+        todo = np.flatnonzero(cb > t)
+        for _ in range(FIXED_POINT_STEPS):
+            if not len(todo):
+                break
+            tau[todo] *= 0.999 * t / np.maximum(cb[todo], 1e-300)
+            dv[todo] = solve(tau[todo], todo, u[todo])[0]
+            cb[todo] = comb(dv[todo], pr[todo])
+            todo = todo[cb[todo] > t]
+        # the direction searched again at the final target
+        dv2 = solve(tau, np.arange(len(pr)))[0]
+        keep = (comb(dv2, pr) <= t) & (np.linalg.norm(dv2, axis=1) < np.linalg.norm(dv, axis=1))
+        dv[keep] = dv2[keep]
+
+        def feasible(s, sub):
+            return comb(s[:, None] * dv[sub], pr[sub]) <= t
+
+        s = _scale_to(feasible, dv)
+        cand = np.where(np.isfinite(s), s, 0.0)[:, None] * dv
+        cc = np.where(np.isfinite(s), np.linalg.norm(cand, axis=1), np.inf)
+        for j in np.argsort(cc, kind="stable")[::-1]:  # the least last
+            if cc[j] < cost[pr[j]]:
+                best[pr[j]], cost[pr[j]] = cand[j], cc[j]
+    if np.isinf(cost).any():
+        raise RuntimeError("min_norm_burn_multi: no burn found that meets the combined target")
+    return best
+
+
+def miss_burn_multi(r_rel_m, v_rel_mps, stm_rv, needed, miss_m, n_dir: int = 48):
+    """Burns (B, 3) that move the in-plane miss of every `needed` threat (B, M) to at least
+    miss_m (linear model): for each needed threat its own least-norm burn to miss_m
+    (`min_norm_burn`), scaled along its direction until every needed threat's miss reaches
+    miss_m (each disc, containing the unburnt miss, is left once along the ray: closed
+    form), the least of these candidates."""
+    r = np.asarray(r_rel_m, float)
+    v = np.asarray(v_rel_mps, float)
+    g = np.asarray(stm_rv, float)
+    nd = np.asarray(needed, bool)
+    b, m = nd.shape
+    planes = [_plane(r[:, i], v[:, i]) for i in range(m)]  # (e2, mu0) per threat
+    best = np.zeros((b, 3))
+    cost = np.full(b, np.inf)
+    cost[~nd.any(axis=1)] = 0.0
+    for i in range(m):
+        rows = np.flatnonzero(nd[:, i])
+        if not len(rows):
+            continue
+        dv = min_norm_burn(r[rows, i], v[rows, i], g[rows], miss_m=miss_m, n_dir=n_dir).dv_mps
+        s = np.ones(len(rows))
+        for j in range(m):
+            e2, mu0 = planes[j]
+            wv = -np.einsum("bij,bjk,bk->bi", e2[rows], g[rows], dv)  # in-plane move per s
+            m0 = mu0[rows]
+            aa = np.sum(wv * wv, -1)
+            bb = np.sum(m0 * wv, -1)
+            cc = np.sum(m0 * m0, -1) - miss_m**2
+            root = (-bb + np.sqrt(np.maximum(bb * bb - aa * cc, 0.0))) / np.maximum(aa, 1e-300)
+            s = np.where(nd[rows, j], np.maximum(s, root), s)
+        cand = s[:, None] * dv
+        cn = np.linalg.norm(cand, axis=1)
+        better = cn < cost[rows]
+        best[rows[better]] = cand[better]
+        cost[rows[better]] = cn[better]
+    return best

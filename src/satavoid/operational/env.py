@@ -21,6 +21,14 @@ Action: a in [-1, 1]^3 (clipped per component), burn = dv_max_mps * a in RTN; a 
 
 Observation: see `FEATURES` (latest CDM only, plus what the agent did so far).
 Reward: see `OperationalEnvParams` and `OperationalCore.step`.
+
+Several threats (`operational.n_threats`): the observation keeps its 21 features and
+describes the top threat, the active threat with the highest current Pc (latest CDM, burns
+so far; ties: the lowest slot): its in-plane miss, covariance, speed, shift and burn
+effects in its own encounter plane; `log_pc` is the combined Pc 1 - prod(1 - Pc_i) of all
+threats. The reward's risk and missed terms use the combined final Pc, the collision term
+any threat's linear true miss. With one threat all of this is the one-threat env, bit for
+bit.
 """
 
 from __future__ import annotations
@@ -54,12 +62,13 @@ FEATURES = (
     ("log_sigma_x", "log10(sigma_x / 100 m): latest combined in-plane 1-sigma"),
     ("log_sigma_y", "log10(sigma_y / 100 m)"),
     ("rho_xy", "in-plane correlation coefficient (orientation), in [-1, 1]"),
-    ("log_pc", "(clip(log10 Pc, -12, 0) + 6) / 6: latest CDM's Pc with the burns so far"),
+    ("log_pc", "(clip(log10 Pc, -12, 0) + 6) / 6: latest CDM's combined Pc with the burns "
+     "so far"),
     ("time_to_tca", "(TCA - t_k) / warning, in (0, 1]"),
     ("fuel_left", "1 - fuel used / fuel_budget_kg"),
     ("box_lon", "predicted end longitude offset (HCW) / box_half_width_deg"),
     ("box_lat", "predicted end latitude offset (HCW) / box_half_width_deg"),
-    ("log_speed", "log10(relative speed at TCA / 1 m/s) / 3"),
+    ("log_speed", "log10(top threat's relative speed at TCA / 1 m/s) / 3"),
     ("shift_x", "asinh(s_x / sigma_x): in-plane miss change made by the burns so far"),
     ("shift_y", "asinh(s_y / sigma_y)"),
     ("dv_used", "delta-v so far / dv_max_mps"),
@@ -191,16 +200,18 @@ class OperationalCore:
         self.ve_mps = thr.isp_s * AC.G0_MPS2
         self.n_rps = 2.0 * np.pi / AC.SIDEREAL_DAY_S
         B = self.n
+        M = self.M = int(self.cfg.n_threats[1])  # threat slots
         z = np.zeros
-        self.r_rel = z((B, K, 3))
-        self.v_rel = z((B, 3))
-        self.cov = z((B, K, 3, 3))
+        self.r_rel = z((B, M, K, 3))
+        self.v_rel = z((B, M, 3))
+        self.cov = z((B, M, K, 3, 3))
+        self.active = np.zeros((B, M), bool)
         self.stm = z((B, K, 3, 3))
         self.basis = z((B, K, 3, 3))  # agent RTN rows at t_k
-        self.e2 = z((B, 2, 3))
-        self.r_true_rel = z((B, 3))  # true relative position at TCA (no manoeuvre)
+        self.e2 = z((B, M, 2, 3))  # per threat
+        self.r_true_rel = z((B, M, 3))  # true relative position at TCA (no manoeuvre)
         self.r_end = np.full(B, S.geosynchronous_radius_m())
-        self.speed = np.ones(B)
+        self.speed = np.ones((B, M))
         self.k = z(B, np.int64)
         self.shift = z((B, 3))  # agent TCA position change (ECI), linear
         self.box_rtn = z((B, 3))  # end position change (RTN at the end), HCW
@@ -216,13 +227,19 @@ class OperationalCore:
     def load(self, rows, events: list[tuple[S.Events, int]]) -> None:
         rows = np.asarray(rows, np.int64)
         for r, (ev, c) in zip(rows.tolist(), events):
+            if ev.n_slots != self.M:
+                raise ValueError(f"event block has {ev.n_slots} threat slots, the core "
+                                 f"{self.M} (operational.n_threats)")
             self.r_rel[r] = ev.r_rel[c]
             self.v_rel[r] = ev.v_rel[c]
             self.cov[r] = ev.cov[c]
+            self.active[r] = ev.active[c]
             self.stm[r] = ev.stm_rv[c]
             self.basis[r] = D.rtn_basis(ev.agent_r_cdm[c], ev.agent_v_cdm[c])
             b = D.rtn_basis(ev.agent_r_tca[c], ev.agent_v_tca[c])
-            self.e2[r] = S.plane_axes(ev.v_rel[c][None], b[None, 0], b[None, 2])[0]
+            m = self.M
+            self.e2[r] = S.plane_axes(ev.v_rel[c], np.broadcast_to(b[0], (m, 3)),
+                                      np.broadcast_to(b[2], (m, 3)))
             self.r_true_rel[r] = ev.threat_r_tca[c] - ev.agent_r_tca[c]
             self.speed[r] = ev.speed_mps[c]
             self.src[r] = (ev, c)
@@ -239,22 +256,43 @@ class OperationalCore:
         k = self.k if k is None else k
         return x[np.arange(self.n), np.minimum(k, self.K - 1)]
 
+    def _at_threat(self, x, k=None):
+        """x (B, M, K, ...) at CDM k (default: the current one) -> (B, M, ...)."""
+        k = self.k if k is None else k
+        return x[np.arange(self.n), :, np.minimum(k, self.K - 1)]
+
+    def pc_threats_now(self, k=None) -> np.ndarray:
+        """(B, M) Pc of each threat's CDM k (default: the current one) with the burns so
+        far (linear; 0 for inactive slots)."""
+        B, M = self.n, self.M
+        r = self._at_threat(self.r_rel, k) - self.shift[:, None]
+        pc = pc_foster(r.reshape(-1, 3), self.v_rel.reshape(-1, 3),
+                       self._at_threat(self.cov, k).reshape(-1, 3, 3),
+                       self.cfg.hbr_m).reshape(B, M)
+        return np.where(self.active, pc, 0.0)
+
     def pc_now(self, k=None) -> np.ndarray:
-        """Pc of CDM k (default: the current one) with the burns so far (linear)."""
-        return pc_foster(self._at(self.r_rel, k) - self.shift, self.v_rel, self._at(self.cov, k),
-                         self.cfg.hbr_m)
+        """Combined Pc of CDM k (default: the current one) with the burns so far (linear)."""
+        return S.combined_pc(self.pc_threats_now(k), axis=1)
+
+    def top_threat(self) -> np.ndarray:
+        """(B,) slot of the active threat with the highest current Pc (ties: lowest)."""
+        return np.argmax(self.pc_threats_now(), axis=1)
 
     def box_offset_deg(self) -> np.ndarray:
         """(B, 2) predicted end (lon, lat) offset, deg (HCW)."""
         return np.degrees(self.box_rtn[:, 1:] / self.r_end[:, None])
 
     def observe(self) -> np.ndarray:
-        e2 = self.e2
-        cov = self._at(self.cov)
+        rows = np.arange(self.n)
+        top = self.top_threat()
+        kk = np.minimum(self.k, self.K - 1)
+        e2 = self.e2[rows, top]
+        cov = self.cov[rows, top, kk]
         p = e2 @ cov @ np.swapaxes(e2, -1, -2)
         sx, sy = np.sqrt(p[:, 0, 0]), np.sqrt(p[:, 1, 1])
         sig = np.stack([sx, sy], 1)
-        mu = np.einsum("bij,bj->bi", e2, self._at(self.r_rel) - self.shift)
+        mu = np.einsum("bij,bj->bi", e2, self.r_rel[rows, top, kk] - self.shift)
         sh = np.einsum("bij,bj->bi", e2, self.shift)
         lp = np.clip(np.log10(np.maximum(self.pc_now(), 1e-300)), LOG10_PC_MIN, 0.0)
         t_to = (self.tl.t_tca_s - self.tl.t_cdm_s[np.minimum(self.k, self.K - 1)])
@@ -266,7 +304,8 @@ class OperationalCore:
             np.arcsinh(mu / sig), np.log10(sig / 100.0), p[:, 0, 1] / (sx * sy),
             (lp + 6.0) / 6.0, t_to / self.tl.t_tca_s, 1.0 - fuel / self.ep.fuel_budget_kg,
             self.box_offset_deg() / self.cfg.box_half_width_deg,
-            np.log10(self.speed) / 3.0, np.arcsinh(sh / sig), self.dv_sum / self.ep.dv_max_mps,
+            np.log10(self.speed[rows, top]) / 3.0, np.arcsinh(sh / sig),
+            self.dv_sum / self.ep.dv_max_mps,
             self.n_man / self.K, np.swapaxes(eff, 1, 2).reshape(self.n, 6)])
         return np.clip(np.nan_to_num(obs, nan=0.0), -CLIP, CLIP).astype(np.float32)
 
@@ -318,10 +357,12 @@ class OperationalCore:
 
     def true_miss_m(self) -> np.ndarray:
         """Linear true miss: the true TCA relative position with the burn shift, projected
-        normal to the relative velocity (straight-line closest approach)."""
-        r = self.r_true_rel - self.shift
-        u = self.v_rel / np.linalg.norm(self.v_rel, axis=1, keepdims=True)
-        return np.linalg.norm(r - np.sum(r * u, 1, keepdims=True) * u, axis=1)
+        normal to the relative velocity (straight-line closest approach); the closest of
+        the active threats."""
+        r = self.r_true_rel - self.shift[:, None]
+        u = self.v_rel / np.linalg.norm(self.v_rel, axis=-1, keepdims=True)
+        d = np.linalg.norm(r - np.sum(r * u, -1, keepdims=True) * u, axis=-1)
+        return np.where(self.active, d, np.inf).min(axis=1)
 
     def pc_final_linear(self) -> np.ndarray:
         return self.pc_now(np.full(self.n, self.K - 1))
@@ -362,8 +403,7 @@ def nonlinear_outcome(ev, dv, cfg, fm=None) -> Outcome:
         for k in flown:
             flown[k][rows] = o[k]
     shift = flown["r_tca"] - base["r_tca"]
-    pcf = pc_foster(ev.r_rel[:, K - 1] - shift, ev.threat_v_tca - flown["v_tca"],
-                    ev.cov[:, K - 1], cfg.hbr_m)
+    pcf = E.flown_pc_final(ev, shift, flown["v_tca"], cfg.hbr_m)
     lon0, lat0 = E._lonlat_deg(base["r_end"])
     lon, lat = E._lonlat_deg(flown["r_end"])
     dlon = (lon - lon0 + 180.0) % 360.0 - 180.0

@@ -7,9 +7,10 @@ acceleration dv / (n dt) over n = ceil(|dv| / (F / m) / dt) >= 1 integration ste
 starting at its CDM time (chemical: one 60 s step, a 10 cm/s burn needs 30 s at 3.3 mm/s^2,
 so it is effectively impulsive; electric: 5.5e-5 m/s^2, 1 cm/s in 3 min). Per event and
 controller: the true closest approach over TCA +- collision_window (cubic Hermite between
-steps, `dynamics.segment_min_distance`), collision if < hbr; `pc_final`, the Pc of the
-flown trajectory on the final CDM (its mean miss shifted by the flown change of the agent's
-TCA position, nonlinear, with the flown relative velocity, its covariance); manoeuvre count,
+steps, `dynamics.segment_min_distance`), collision if < hbr for any threat; `pc_final`,
+the combined Pc 1 - prod(1 - Pc_i) of the flown trajectory on the final CDMs (each threat's
+mean miss shifted by the flown change of the agent's TCA position, nonlinear, with the flown
+relative velocity, its covariance); manoeuvre count,
 first lead time, delta-v, fuel; the box check at the end of the episode: the longitude /
 latitude offset from the unmanoeuvred trajectory (the station-keeping plan keeps that one
 at the box centre) against +- box_half_width_deg.
@@ -35,13 +36,14 @@ from satavoid.risk.pc3d import binomial_interval
 CLASSICAL = ("no_action", "rule_based", "impulsive", "optimal")
 RECORD_FIELDS = ("event", "collision", "miss_true_m", "pc_final", "pc_final_no_action",
                  "manoeuvres", "lead_time_h", "dv_mps", "fuel_kg", "box_violation",
-                 "dlon_deg", "dlat_deg", "speed_mps", "pc_first")
+                 "dlon_deg", "dlat_deg", "speed_mps", "pc_first", "n_threats")
 
 
 def fly(ev, dv, cfg, fm=None):
     """Fly burns dv (n, K, 3) (at the CDM times) for all events of `ev` with the core.
 
-    Returns dict: miss_true_m (n,), r_tca, v_tca (n, 3) (agent at TCA), r_end, v_end,
+    Returns dict: miss_true_m (n,) (the closest of the active threats), miss_threat_m
+    (n, M) (inf: inactive slot), r_tca, v_tca (n, 3) (agent at TCA), r_end, v_end,
     fuel_kg (n,)."""
     tl = ev.tl
     fm = D.force_model() if fm is None else fm
@@ -74,14 +76,14 @@ def fly(ev, dv, cfg, fm=None):
     n_tca, n_end, nw = tl.step(tl.t_tca_s), tl.step(tl.t_end_s), tl.step(tl.window_s)
     w0 = n_tca - nw
     burn_end = step_k + nsteps.max(axis=0)
-    dmin = np.full(n, np.inf)
+    dmin = np.full((n, ev.n_slots), np.inf)
     out = {}
     prev = None
     for j in range(step_k[k0], n_end + 1):
         if w0 <= j <= n_tca + nw:
             i = j - w0
-            p = ev.threat_r_win[i] - r
-            w = ev.threat_v_win[i] - v
+            p = ev.threat_r_win[i] - r[:, None]
+            w = ev.threat_v_win[i] - v[:, None]
             if prev is not None:
                 d, _ = D.segment_min_distance(prev[0], prev[1], p, w, tl.dt_s)
                 dmin = np.minimum(dmin, d)
@@ -98,7 +100,9 @@ def fly(ev, dv, cfg, fm=None):
             acc = zero
         D.advance(r, v, owner, t, acc, tl.dt_s, tables, S.EPHEMERIS_GRID_S, fm, D.RK4)
         t[0] += tl.dt_s
-    out.update(miss_true_m=dmin, r_end=r, v_end=v, fuel_kg=fuel)
+    dmin = np.where(ev.active, dmin, np.inf)
+    out.update(miss_true_m=dmin.min(axis=1), miss_threat_m=dmin, r_end=r, v_end=v,
+               fuel_kg=fuel)
     return out
 
 
@@ -114,6 +118,7 @@ def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None) -> dict[str, dict]:
     base = fly(ev, np.zeros((n, K, 3)), cfg, fm)
     lon0, lat0 = _lonlat_deg(base["r_end"])
     f = K - 1
+    top_speed = ev.speed_mps[np.arange(n), top_threat(ev)]
     res = {}
     for name in controllers:
         dv = CONTROLLERS[name](series, cfg)
@@ -127,8 +132,7 @@ def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None) -> dict[str, dict]:
             for k in flown:
                 flown[k][rows] = o[k]
         shift = flown["r_tca"] - base["r_tca"]
-        v_rel = ev.threat_v_tca - flown["v_tca"]
-        pcf = pc_foster(ev.r_rel[:, f] - shift, v_rel, ev.cov[:, f], cfg.hbr_m)
+        pcf = flown_pc_final(ev, shift, flown["v_tca"], cfg.hbr_m)
         lon, lat = _lonlat_deg(flown["r_end"])
         dlon = (lon - lon0 + 180.0) % 360.0 - 180.0
         dlat = lat - lat0
@@ -140,8 +144,26 @@ def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None) -> dict[str, dict]:
             manoeuvres=(mag > 0).sum(axis=1), lead_time_h=lead, dv_mps=mag.sum(axis=1),
             fuel_kg=flown["fuel_kg"], box_violation=(np.abs(dlon) > cfg.box_half_width_deg)
             | (np.abs(dlat) > cfg.box_half_width_deg), dlon_deg=dlon, dlat_deg=dlat,
-            speed_mps=ev.speed_mps, pc_first=ev.pc[:, 0], dv_rows=dv)
+            speed_mps=top_speed, pc_first=ev.pc[:, 0], n_threats=ev.n_threats, dv_rows=dv)
     return res
+
+
+def top_threat(ev) -> np.ndarray:
+    """(N,) slot of each event's threat with the highest final-CDM no-action Pc."""
+    return np.argmax(ev.pc_threat[:, :, -1], axis=1)
+
+
+def flown_pc_final(ev, shift_m, v_tca_mps, hbr_m) -> np.ndarray:
+    """Combined final-CDM Pc (N,) of the flown trajectories: every threat's final mean miss
+    shifted by the agent's flown TCA position change shift_m (N, 3), the flown relative
+    velocity (agent velocity v_tca_mps (N, 3) at TCA), the threat's final covariance."""
+    n, m = ev.active.shape
+    f = ev.tl.n_cdm - 1
+    r = ev.r_rel[:, :, f] - shift_m[:, None]
+    v = ev.threat_v_tca - v_tca_mps[:, None]
+    pc = pc_foster(r.reshape(-1, 3), v.reshape(-1, 3), ev.cov[:, :, f].reshape(-1, 3, 3),
+                   hbr_m).reshape(n, m)
+    return S.combined_pc(np.where(ev.active, pc, 0.0), axis=1)
 
 
 def _subset(ev, rows):

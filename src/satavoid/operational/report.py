@@ -338,8 +338,18 @@ def fig_pc_evolution(ev, records, cfg):
                     / 5.0, max(1e-2, pc.max() * 5.0))
         ax.grid(True, which="major", alpha=0.3)
         ax.set_ylabel(f"Pc (below {sci(PC_FLOOR)}\ndrawn at it)")
-        ax.set_title(f"event {e}: relative speed {ev.speed_mps[j]:.3g} m/s, final-CDM "
-                     f"no-action Pc {ev.pc[j, -1]:.2g}", fontsize=9.5)
+        m_j = int(ev.n_threats[j])
+        if m_j > 1:  # several threats: each threat's own Pc curve, the combined one above
+            for i in range(m_j):
+                ax.plot(lead_h, np.maximum(ev.pc_threat[j, i], PC_FLOOR), ":", lw=0.9,
+                        color="0.55", label=f"threat {i + 1} Pc" if i == 0 else None,
+                        gid=f"pc_threat_{i + 1}")
+            speeds = ", ".join(f"{x:.3g}" for x in ev.speed_mps[j, :m_j])
+            ax.set_title(f"event {e}: {m_j} threats, relative speeds {speeds} m/s, final-CDM "
+                         f"no-action combined Pc {ev.pc[j, -1]:.2g}", fontsize=9.5)
+        else:
+            ax.set_title(f"event {e}: relative speed {ev.speed_mps[j, 0]:.3g} m/s, final-CDM "
+                         f"no-action Pc {ev.pc[j, -1]:.2g}", fontsize=9.5)
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     ax = axes[-1, 0]
     ax.set_xlim(tl.t_tca_s / 3600.0 + 4, -1.5 * (len(keys) + 1))
@@ -396,6 +406,8 @@ def run_stage(params, out_dir: str | Path | None = None, n_events: int | None = 
     samples_ev = S.generate(cfg, np.array(samples))
     info = {"profile": PROFILE, "events": n, "seed": cfg.seed, "thruster": cfg.thruster,
             "controllers": list(order_controllers(records)), "sample_events": samples}
+    if tuple(cfg.n_threats) != (1, 1):  # (the one-threat report keeps its historical info)
+        info["n_threats"] = list(cfg.n_threats)
     remove_path(tmp)
     tmp.mkdir(parents=True)
     try:
