@@ -217,6 +217,52 @@ stages:
       - reports/operational/headline.json:
           cache: false
 
+  # robustness suite (docs/robustness.md): every controller on scenario variants the agents
+  # were not trained on (seeded blueprints generated on the fly, not stored)
+  evaluate_robustness:
+    cmd: python pipeline/evaluate_robustness.py
+    deps:
+      - pipeline/evaluate_robustness.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/fileio.py
+      - src/satavoid/determinism.py
+      - src/satavoid/evaluation
+      - src/satavoid/controllers
+      - src/satavoid/env
+      - src/satavoid/astro
+      - src/satavoid/scenario
+      - src/satavoid/risk
+      - src/satavoid/reporting
+      - data/raw/tle
+      - models/ppo
+      - models/dqn
+    params:
+      - profile
+      - robustness
+      - physics
+      - scenario
+      - env
+      - reward
+      - controllers
+      - evaluation
+      - training.dqn.a0
+      - training.ppo.action_deadband
+      - training.torch_threads
+      - risk
+      - report.dpi
+    outs:
+      - reports/robustness/metrics.json:
+          cache: false
+      - reports/robustness/table.md:
+          cache: false
+      - reports/robustness/table.csv:
+          cache: false
+      - reports/robustness/table.tex:
+          cache: false
+      - reports/robustness/figures:
+          cache: false
+
 plots:
   - success_rate:
       template: bar_horizontal
@@ -259,3 +305,4 @@ plots:
         reports/plots/training/dqn_validation.csv: success_rate
   - reports/figures
   - reports/operational/figures
+  - reports/robustness/figures

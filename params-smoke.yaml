@@ -37,3 +37,9 @@ evaluation:
 operational:
   events: 60
   chunk_events: 60
+robustness:  # a few episodes per variant; the smoke episodes end at step 60
+  episodes: 6
+  variants:
+    long_warning:
+      overrides:
+        scenario.collision.ttc_steps: [40, 55]

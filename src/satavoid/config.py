@@ -730,7 +730,10 @@ class OperationalConfig(_Model):
 
     env: OperationalEnvConfig = OperationalEnvConfig()
     seed: Seed = 4004
-    events: PosInt = 10000  # evaluation events (one threat each)
+    events: PosInt = 10000  # evaluation events
+    # threats per event: an inclusive [min, max] range, the count drawn per event
+    # (1 <= min <= max <= 3); every threat of an event shares its TCA (docs/operational.md)
+    n_threats: tuple[PosInt, PosInt] = (1, 1)
     chunk_events: PosInt = 1000  # events propagated together (memory ~ 25 MB per 1000)
     epoch_utc: UtcEpoch = "2025-03-01T00:00:00"  # first CDM of every event
     integration_step_s: PosFloat = 60.0  # RK4 step of the core for this profile
@@ -774,6 +777,10 @@ class OperationalConfig(_Model):
 
     @model_validator(mode="after")
     def _operational(self) -> OperationalConfig:
+        lo, hi = self.n_threats
+        if not 1 <= lo <= hi <= 3:
+            raise _KeyedError("n_threats", f"n_threats must be [min, max] with 1 <= min <= "
+                              f"max <= 3, got [{lo}, {hi}]")
         if self.thruster not in self.thrusters:
             raise _KeyedError("thruster", f"thruster {self.thruster!r} is not one of "
                               f"operational.thrusters ({sorted(self.thrusters)})")
@@ -815,6 +822,229 @@ class OperationalConfig(_Model):
         return self
 
 
+# --------------------------------------------------------------------------- robustness
+# scenario keys a robustness variant may not override: the split settings (a variant draws
+# robustness.episodes episodes of its own from seed robustness.seed + its index) and the
+# blueprint folder (variant blueprints are generated on the fly, never stored)
+ROBUSTNESS_FIXED_KEYS = ("train", "validation", "eval", "out_dir")
+_VARIANT_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
+_FIELD_ADAPTERS: dict[tuple[type, str], Any] = {}
+
+
+def _nest_overrides(value: dict, prefix: str = "") -> dict[str, Any]:
+    """Dotted keys (scenario.collision.ttc_steps) and nested mappings as one nested
+    mapping; a key given twice (dotted and nested) is an error naming it."""
+    out: dict[str, Any] = {}
+    for raw, v in value.items():
+        if not isinstance(raw, str) or not all(raw.split(".")):
+            raise _KeyedError(f"{prefix}{raw}", f"{raw!r} is not a dotted key such as "
+                              "scenario.collision.ttc_steps")
+        *parents, last = raw.split(".")
+        node, path = out, prefix
+        for part in parents:
+            path += f"{part}."
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise _KeyedError(path[:-1], "given twice (as a value and as a mapping)")
+        key = path + last
+        if isinstance(v, dict):
+            _merge_disjoint(node.setdefault(last, {}), _nest_overrides(v, f"{key}."), key)
+        elif last in node:
+            raise _KeyedError(key, "given twice (as a dotted key and inside a mapping)")
+        else:
+            node[last] = v
+    return out
+
+
+def _merge_disjoint(into: Any, tree: dict, key: str) -> None:
+    if not isinstance(into, dict):
+        raise _KeyedError(key, "given twice (as a value and as a mapping)")
+    for k, v in tree.items():
+        if k not in into:
+            into[k] = v
+        elif isinstance(v, dict):
+            _merge_disjoint(into[k], v, f"{key}.{k}")
+        else:
+            raise _KeyedError(f"{key}.{k}", "given twice (as a dotted key and inside a "
+                              "mapping)")
+
+
+def _field_adapter(model: type[BaseModel], name: str) -> Any:
+    """A validator of one field of `model` on its own (its type and constraints)."""
+    from pydantic import TypeAdapter
+
+    key = (model, name)
+    if key not in _FIELD_ADAPTERS:
+        fi = model.model_fields[name]
+        tp = Annotated[(fi.annotation, *fi.metadata)] if fi.metadata else fi.annotation
+        _FIELD_ADAPTERS[key] = TypeAdapter(tp)
+    return _FIELD_ADAPTERS[key]
+
+
+def _check_override_leaves(model: type[BaseModel], tree: dict, path: str) -> None:
+    """Every key of `tree` is a field of `model` and every value passes that field's own
+    type and constraints (ranges: lower <= upper); model-wide checks need the base
+    scenario and run in RobustnessConfig.variant_scenario."""
+    for k, v in tree.items():
+        key = f"{path}.{k}"
+        fi = model.model_fields.get(k)
+        if fi is None:
+            raise _KeyedError(key, f"unknown key (not a field of {path}; check the spelling)")
+        ann = fi.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            if not isinstance(v, dict):
+                raise _KeyedError(key, f"must be a mapping of {path}.{k} keys (got {v!r})")
+            _check_override_leaves(ann, v, key)
+            continue
+        try:
+            got = _field_adapter(model, k).validate_python(v)
+        except ValidationError as err:
+            e = err.errors()[0]
+            sub = ".".join(str(p) for p in e["loc"])
+            cause = (e.get("ctx") or {}).get("error")
+            msg = str(cause) if e["type"] == "value_error" and cause is not None else e["msg"]
+            raise _KeyedError(f"{key}.{sub}" if sub else key, f"{msg} (got {v!r})") from None
+        if isinstance(got, tuple) and len(got) == 2 and all(
+                isinstance(x, int | float) for x in got):
+            _check_range(key, *got)  # every pair of numbers in the scenario is a range
+
+
+class RobustnessVariant(_Model):
+    """One variant of the scenario distribution (satavoid.evaluation.robustness): the
+    scenario keys it changes, as dotted keys (`scenario.collision.ttc_steps: [6, 9]`) or
+    nested mappings (stored nested); no override: the trained distribution itself."""
+
+    description: str = ""
+    overrides: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("overrides", mode="before")
+    @classmethod
+    def _overrides(cls, value: Any) -> dict[str, Any]:
+        if not isinstance(value, dict):
+            raise ValueError("must be a mapping of dotted scenario keys to values, e.g. "
+                             "{scenario.collision.ttc_steps: [6, 9]}")
+        tree = _nest_overrides(value)
+        for k, v in tree.items():
+            if k != "scenario":
+                raise _KeyedError(k, "a robustness variant overrides scenario.* keys only "
+                                  "(the distribution its episodes are drawn from)")
+            if not isinstance(v, dict):
+                raise _KeyedError(k, f"must be a mapping of scenario keys (got {v!r})")
+            for fixed in ROBUSTNESS_FIXED_KEYS:
+                if fixed in v:
+                    raise _KeyedError(f"scenario.{fixed}", "not overridable: a variant "
+                                      "draws robustness.episodes episodes of its own from "
+                                      "seed robustness.seed + its index, generated on the "
+                                      "fly (nothing is stored)")
+            _check_override_leaves(ScenarioConfig, v, "scenario")
+        return tree
+
+
+class RobustnessConfig(_Model):
+    """The robustness suite of the paper profile (docs/robustness.md): every controller of
+    evaluation.controllers on `episodes` fresh episodes of each variant."""
+
+    seed: Seed = 5005  # variant k (its position in `variants`) draws from seed + k
+    episodes: PosInt = 200
+    # acceptance target (reported, never enforced): PPO's no-collision rate at most this
+    # many percentage points below the optimal baseline's, on every variant
+    acceptance_tolerance_pp: NonNegFloat = 2.0
+    variants: dict[str, RobustnessVariant] = Field(default_factory=lambda: {
+        "nominal": RobustnessVariant(description="the trained distribution (reference)"),
+        "short_warning": RobustnessVariant(
+            description="the threat arrives much earlier than in training",
+            overrides={"scenario.collision.ttc_steps": [6, 9]}),
+        "long_warning": RobustnessVariant(
+            description="the threat arrives much later than in training",
+            overrides={"scenario.collision.ttc_steps": [60, 90]}),
+        "two_three_threats": RobustnessVariant(
+            description="two or three collision-course objects",
+            overrides={"scenario.collision.n_threats": [2, 3]}),
+        "fast_debris": RobustnessVariant(
+            description="relative speeds beyond the trained range",
+            overrides={"scenario.relative_speed_mps": [1500.0, 3000.0]}),
+        "crowded": RobustnessVariant(
+            description="many more background objects",
+            overrides={"scenario.n_debris": [80, 100]}),
+        "other_epoch_slot": RobustnessVariant(
+            description="another epoch and a slot-longitude band",
+            overrides={"scenario.epoch_utc": "2027-06-01T00:00:00",
+                       "scenario.epoch_spread_days": 30.0,
+                       "scenario.slot_longitude_deg": [60.0, 90.0]}),
+    })
+
+    @model_validator(mode="after")
+    def _names(self) -> RobustnessConfig:
+        if not self.variants:
+            raise _KeyedError("variants", "at least one variant is needed")
+        for name in self.variants:
+            if not _VARIANT_NAME.fullmatch(name):
+                raise _KeyedError(f"variants.{name}", f"variant name {name!r} must be "
+                                  "lower-case letters, digits and _ (it labels blueprints, "
+                                  "tables and figures)")
+        if self.seed + len(self.variants) > 2**63:
+            raise _KeyedError("seed", "seed + the number of variants passes 2**63")
+        return self
+
+    def variant_seed(self, name: str) -> int:
+        """The blueprint seed of variant `name`: seed + its position in `variants`."""
+        return self.seed + list(self.variants).index(name)
+
+    def variant_scenario(self, name: str, scenario: ScenarioConfig,
+                         env: EnvConfig) -> ScenarioConfig:
+        """`scenario` with variant `name`'s overrides, validated as params.yaml's scenario
+        is, plus what an evaluation episode needs (TCA inside the episode, every object in
+        the observation) and a seed no split uses. ConfigError naming the key, e.g.
+        robustness.variants.fast_debris.overrides.scenario.relative_speed_mps."""
+        if name not in self.variants:
+            raise ConfigError(f"robustness.variants: no variant {name!r} (variants: "
+                              f"{', '.join(self.variants)})")
+        at = f"robustness.variants.{name}.overrides.scenario"
+
+        def fail(key: str, msg: str) -> ConfigError:
+            return ConfigError(f"invalid robustness variant {name!r}:\n  {at}.{key}: {msg}")
+
+        seed = self.variant_seed(name)
+        splits = {s: getattr(scenario, s).seed for s in ("train", "validation", "eval")}
+        for split, s in splits.items():
+            if s == seed:
+                raise ConfigError(
+                    f"invalid robustness variant {name!r}:\n  robustness.seed: variant "
+                    f"{name!r} draws from seed {self.seed} + {seed - self.seed} = {seed}, "
+                    f"the seed of scenario.{split}: pick a robustness.seed whose "
+                    f"{len(self.variants)} variant seeds miss {sorted(splits.values())}")
+        tree = _merge_over(scenario.model_dump(mode="json"),
+                           self.variants[name].overrides.get("scenario", {}))
+        try:
+            sc = ScenarioConfig.model_validate(tree)
+        except ValidationError as err:
+            e = err.errors()[0]
+            key = ".".join(str(p) for p in e["loc"])
+            cause = (e.get("ctx") or {}).get("error")
+            msg = str(cause) if e["type"] == "value_error" and cause is not None else e["msg"]
+            if isinstance(cause, _KeyedError):
+                key = f"{key}.{cause.key}" if key else cause.key
+            raise fail(key or "<scenario>", msg) from None
+        ttc_hi = sc.collision.ttc_steps[1]
+        if ttc_hi >= env.max_steps:
+            raise fail("collision.ttc_steps", f"a threat's closest approach falls inside "
+                       f"control step k, k up to {ttc_hi}, which must be below env.max_steps "
+                       f"({env.max_steps}): the encounter would fall at or past the end of "
+                       "the episode")
+        if sc.max_debris > env.obs_debris:
+            raise fail("max_debris", f"max_debris ({sc.max_debris}) exceeds env.obs_debris "
+                       f"({env.obs_debris}): the observation could not hold every debris")
+        return sc
+
+
+def _merge_over(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = (_merge_over(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict)
+                  else v)
+    return out
+
+
 class Params(_Model):
     # the folder relative paths in these params resolve against (Params.path): the folder of
     # the params file they were loaded from, so a stage run from another folder still reads
@@ -837,6 +1067,7 @@ class Params(_Model):
     report: ReportConfig = ReportConfig()
     risk: RiskConfig = RiskConfig()
     operational: OperationalConfig = OperationalConfig()
+    robustness: RobustnessConfig = RobustnessConfig()
 
     @model_validator(mode="after")
     def _cross(self) -> Params:

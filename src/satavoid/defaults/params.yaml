@@ -281,6 +281,7 @@ operational:
     pool_events: null
   seed: 4004
   events: 10000
+  n_threats: [1, 1]  # threats per event, [min, max] drawn per event (max 3)
   chunk_events: 1000
   epoch_utc: '2025-03-01T00:00:00'
   integration_step_s: 60.0
@@ -315,3 +316,37 @@ operational:
   impulsive_miss_m: 1000.0
   solver_directions: 48
   bootstrap_resamples: 1000
+robustness:  # satavoid evaluate-robustness (docs/robustness.md)
+  seed: 5005  # variant k (its position below) draws its episodes from seed + k
+  episodes: 200  # per variant: ~8 min for 7 variants x 6 controllers on 2 shared cores
+  acceptance_tolerance_pp: 2.0  # reported: PPO no-collision >= optimal's - this (points)
+  variants:  # dotted scenario.* overrides of the trained distribution
+    nominal:
+      description: the trained distribution (reference)
+      overrides: {}
+    short_warning:
+      description: the threat arrives much earlier than in training
+      overrides:
+        scenario.collision.ttc_steps: [6, 9]
+    long_warning:
+      description: the threat arrives much later than in training
+      overrides:
+        scenario.collision.ttc_steps: [60, 90]
+    two_three_threats:
+      description: two or three collision-course objects
+      overrides:
+        scenario.collision.n_threats: [2, 3]
+    fast_debris:
+      description: relative speeds beyond the trained range
+      overrides:
+        scenario.relative_speed_mps: [1500.0, 3000.0]
+    crowded:
+      description: many more background objects
+      overrides:
+        scenario.n_debris: [80, 100]
+    other_epoch_slot:
+      description: another epoch and a slot-longitude band
+      overrides:
+        scenario.epoch_utc: '2027-06-01T00:00:00'
+        scenario.epoch_spread_days: 30.0
+        scenario.slot_longitude_deg: [60.0, 90.0]
