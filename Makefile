@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.satavoid-installed
 PYTHON ?= python3
 
-.PHONY: venv repro test lint smoke bench clean-venv
+.PHONY: venv repro test lint smoke bench clean-venv tracking-server tracking-server-stop sweep-smoke bench-sweep
 
 $(STAMP): pyproject.toml requirements.lock
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,6 +29,19 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/propagation.py
+
+# a local PostgreSQL + MLflow server on 127.0.0.1 for sweeps (docs/sweeps.md); prints the URI
+tracking-server: $(STAMP)
+	$(BIN)/python -m satavoid.sweep.server start --dir .cache/tracking
+
+tracking-server-stop: $(STAMP)
+	$(BIN)/python -m satavoid.sweep.server stop --dir .cache/tracking
+
+sweep-smoke: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/satavoid sweep sweeps/smoke.yaml
+
+bench-sweep: $(STAMP)
+	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/python benchmarks/sweep_scaling.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -160,7 +160,8 @@ def check_tracking(params: Params) -> str:
     return uri
 
 
-def _pid_alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process `pid` exists (on this host)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -191,7 +192,7 @@ def fail_stale_runs(params: Params, stage: str) -> list[str]:
             pid = int(r.data.tags.get("pid", ""))
         except ValueError:
             continue
-        if pid != os.getpid() and not _pid_alive(pid):
+        if pid != os.getpid() and not pid_alive(pid):
             client.set_tag(r.info.run_id, "failure", "process gone (killed); marked by a later run")
             client.set_terminated(r.info.run_id, status="FAILED")
             stale.append(r.info.run_id)

@@ -1,0 +1,18 @@
+# The paper study's seed variability: PPO trained with 5 seeds on the paper profile
+# (params.yaml, 1,015,808 steps each), every controller evaluated on the 1,000 fixed eval
+# blueprints. ~5-10 min per trial on one core of the 2-core machine (two at a time):
+#   satavoid sweep sweeps/paper-seeds.yaml --num-cpus 2
+# or on a cluster (docs/sweeps.md):
+#   satavoid sweep sweeps/paper-seeds.yaml --address HEAD:6379 --tracking-uri http://HOST:5000
+name: paper-seeds
+description: PPO, 5 seeds, paper profile; the rule-based controller as the reference
+base_params: ../params.yaml
+algorithms: [ppo]
+seeds: [7, 1, 2, 3, 4]  # 7: the params.yaml seed
+controllers: [ppo, rule_based]  # the other controllers do not depend on the seed: dvc repro
+eval_split: eval
+telemetry: false
+reference: rule_based
+resources: {num_cpus: 1}
+max_retries: 2
+bootstrap_reps: 5000
