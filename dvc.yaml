@@ -54,6 +54,7 @@ stages:
       - src/satavoid/astro
       - src/satavoid/scenario
       - src/satavoid/controllers/learned.py
+      - src/satavoid/controllers/policies.py
       - data/blueprints
     params:
       - physics

@@ -1,4 +1,5 @@
-"""Compare two pipeline runs: byte-identical metrics.json and blueprints, equal telemetry."""
+"""Compare two pipeline runs: byte-identical metrics (paper, operational, robustness
+profiles) and blueprints, equal telemetry."""
 
 import sys
 from pathlib import Path
@@ -8,7 +9,8 @@ import pyarrow.dataset as ds
 
 def main(a: Path, b: Path) -> int:
     bad = []
-    files = ["reports/metrics.json"] + sorted(
+    files = ["reports/metrics.json", "reports/operational/metrics.json",
+             "reports/robustness/metrics.json"] + sorted(
         str(p.relative_to(a)) for p in (a / "data/blueprints").glob("*"))
     for rel in files:
         if (a / rel).read_bytes() != (b / rel).read_bytes():

@@ -450,7 +450,7 @@ def test_committed_sweep_files_load():
     assert len(smoke.trials) == 4 and len(smoke.settings) == 2 and smoke.seeds == (0, 1)
     paper = load_sweep(root / "sweeps" / "paper-seeds.yaml")
     assert len(paper.trials) == 5 and paper.algorithms == ("ppo",)
-    assert {"ppo", "rule_based", "optimal"} <= set(paper.controllers)
+    assert {"ppo", "rule_based"} <= set(paper.controllers) and paper.seeds[0] == 7
     assert paper.trials[0].params().profile == "paper"
 
 

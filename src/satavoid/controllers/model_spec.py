@@ -133,8 +133,6 @@ def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:
             f"{spec.get('spec_version')}, this code needs {SPEC_VERSION}: "
             + ("the action deadband now lives in the model's policy" if algo == "ppo"
                else "the spec changed") + f"); retrain with `dvc repro train_{algo}`")
-    if algo == "ppo":
-        _ppo_head(path, spec)
     want = model_spec(params, algo)
     diffs = [f"{k}: model trained with {spec['keys'].get(k, '<absent>')!r}, params have "
              f"{v!r}" for k, v in want["keys"].items() if spec["keys"].get(k, object()) != v]
@@ -147,6 +145,8 @@ def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:
             f"use (model params_hash {spec.get('params_hash')}, params {want['params_hash']}):"
             "\n  " + "\n  ".join(diffs)
             + f"\nretrain (`dvc repro train_{algo}`) or evaluate with the model's settings")
+    if algo == "ppo":
+        _ppo_head(path, spec)
     return spec
 
 
