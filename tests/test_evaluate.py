@@ -37,7 +37,8 @@ def _run(tmp, params, name="run", blueprints=None):
     out = tmp / name
     m = evaluate.run(params, blueprint_dir=bdir, models_dir=tmp / "models",
                      metrics_path=out / "metrics.json", episodes_path=out / "episodes.parquet",
-                     telemetry_dir=out / "telemetry", log_mlflow=False, progress=False)
+                     telemetry_dir=out / "telemetry", headline_path=out / "headline.json",
+                     cdm_dir=out / "cdm", log_mlflow=False, progress=False)
     return m, out
 
 
