@@ -318,6 +318,8 @@ def figure(
     axes[0][0].set_yticklabels([f"{s} / {c}" for s, c in keys], fontsize=8)
     axes[0][0].invert_yaxis()
     fig.suptitle(f"{title}: IQM and 95 % bootstrap interval (squares), seeds (dots)", fontsize=10)
+    # room for the title above the panels' own titles (a short figure: in inches)
+    fig.subplots_adjust(top=1.0 - 0.75 / fig.get_figheight(), wspace=0.12)
     return save(fig, out_dir, "sweep_iqm", dpi)
 
 
