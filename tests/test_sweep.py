@@ -22,7 +22,7 @@ import pytest
 import yaml
 
 from satavoid.config import ConfigError
-from satavoid.sweep import runner, server, stats
+from satavoid.sweep import localcluster, runner, server, stats
 from satavoid.sweep.spec import load_sweep
 from satavoid.sweep.trial import ATTEMPTS, COMPLETE_TAG, TRIAL_TAG
 
@@ -114,20 +114,6 @@ def tracking():
     assert not server.pid_alive(state["mlflow_pid"])
 
 
-def _wait_nodes(address: str, n: int, timeout_s: float = 60.0) -> None:
-    code = (
-        "import ray, time, sys\n"
-        f"ray.init(address={address!r}, include_dashboard=False, log_to_driver=False)\n"
-        "t0 = time.time()\n"
-        f"while sum(x['Alive'] for x in ray.nodes()) < {n}:\n"
-        f"    if time.time() - t0 > {timeout_s}: sys.exit(1)\n"
-        "    time.sleep(0.5)\n"
-    )
-    subprocess.run(
-        [sys.executable, "-c", code], check=True, timeout=timeout_s + 30, capture_output=True
-    )
-
-
 @pytest.fixture(scope="module")
 def cluster():
     """A Ray head (1 CPU) and a worker node (1 CPU) on 127.0.0.1, token-authenticated."""
@@ -171,7 +157,7 @@ def cluster():
                 start_new_session=True,
             )
         )
-        _wait_nodes(address, 1)
+        localcluster.wait_nodes(address, 1, env, timeout_s=60.0)
         procs.append(
             subprocess.Popen(
                 [RAY, "start", "--address", address, *common],
@@ -181,7 +167,7 @@ def cluster():
                 start_new_session=True,
             )
         )
-        _wait_nodes(address, 2)
+        localcluster.wait_nodes(address, 2, env, timeout_s=60.0)
         yield {"address": address, "procs": procs, "tmp": tmp}
     finally:
         for p in reversed(procs):  # `ray start --block` stops its node's processes on SIGTERM

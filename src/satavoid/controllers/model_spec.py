@@ -71,9 +71,8 @@ def with_spec(zip_bytes: bytes, spec: dict[str, Any]) -> bytes:
     return buf.getvalue()
 
 
-def read_spec(path: str | Path) -> tuple[dict[str, Any] | None, str | None]:
-    """(satavoid spec or None, the algorithm SB3's recorded policy class implies or None)."""
-    path = Path(path)
+def _read(path: Path) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """(satavoid spec or None, SB3's "data" record) of a model zip."""
     try:
         with zipfile.ZipFile(path) as zf:
             names = zf.namelist()
@@ -81,11 +80,20 @@ def read_spec(path: str | Path) -> tuple[dict[str, Any] | None, str | None]:
             data = json.loads(zf.read("data")) if "data" in names else {}
     except (zipfile.BadZipFile, OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelSpecError(f"{path} is not a readable SB3 model zip ({exc})") from None
-    module = policy_module(data)
-    implied = {"stable_baselines3.dqn.policies": "dqn",
-               "stable_baselines3.common.policies": "ppo",
-               "satavoid.controllers.policies": "ppo"}.get(module)
-    return spec, implied
+    return spec, data
+
+
+def _implied(data: dict[str, Any]) -> str | None:
+    """The algorithm SB3's recorded policy class implies, or None."""
+    return {"stable_baselines3.dqn.policies": "dqn",
+            "stable_baselines3.common.policies": "ppo",
+            "satavoid.controllers.policies": "ppo"}.get(policy_module(data))
+
+
+def read_spec(path: str | Path) -> tuple[dict[str, Any] | None, str | None]:
+    """(satavoid spec or None, the algorithm SB3's recorded policy class implies or None)."""
+    spec, data = _read(Path(path))
+    return spec, _implied(data)
 
 
 def policy_module(data: dict) -> str:
@@ -93,10 +101,8 @@ def policy_module(data: dict) -> str:
     return str(data.get("policy_class", {}).get("__module__", ""))
 
 
-def _ppo_head(path: Path, spec: dict) -> None:
+def _ppo_head(path: Path, spec: dict, data: dict) -> None:
     """A PPO zip must hold a DeadbandPolicy whose saved width is the recorded one."""
-    with zipfile.ZipFile(path) as zf:
-        data = json.loads(zf.read("data"))
     if policy_module(data) != "satavoid.controllers.policies":
         raise ModelSpecError(
             f"{path}: its policy is {policy_module(data) or '<unknown>'}, not satavoid's "
@@ -113,7 +119,8 @@ def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:
     """Raise ModelSpecError unless the model at `path` is an `algo` model whose recorded
     observation/action spec equals the one `params` gives; returns the recorded spec."""
     path = Path(path)
-    spec, implied = read_spec(path)
+    spec, data = _read(path)
+    implied = _implied(data)
     if spec is None:
         if implied is not None and implied != algo:
             raise ModelSpecError(
@@ -146,7 +153,7 @@ def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:
             "\n  " + "\n  ".join(diffs)
             + f"\nretrain (`dvc repro train_{algo}`) or evaluate with the model's settings")
     if algo == "ppo":
-        _ppo_head(path, spec)
+        _ppo_head(path, spec, data)
     return spec
 
 
