@@ -17,7 +17,7 @@ training:
   curriculum:
     - {name: basic, steps: 1024, collision_probability: 0.4, debris_radius_m: 25.0}
     - {name: intermediate, steps: 1024, collision_probability: 0.6, debris_radius_m: 50.0}
-    - {name: advanced, steps: 1024, collision_probability: 1.0, debris_radius_m: 100.0}
+    - {name: advanced, steps: 1024, collision_probability: 1.0, debris_radius_m: 50.0}
   ppo:
     total_timesteps: 3072
     n_envs: 4

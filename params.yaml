@@ -172,7 +172,7 @@ training:
   - name: advanced
     steps: 400000
     collision_probability: 1.0
-    debris_radius_m: 100.0
+    debris_radius_m: 50.0  # the eval radius (the paper's curriculum: 100; params-paper-recipe.yaml)
   eval_every_steps: 20000
   reward_scale: 0.01
   validation_episodes: 50
@@ -202,6 +202,8 @@ training:
     target_kl: 0.01
     log_std_init: -0.5
     action_deadband: 0.05
+    threat_gate: 2.0  # conjunction gate: thrust only while the top threat's projected miss < 2 collision radii (null: the paper)
+    action_scale: 0.2  # throttle authority: at most 0.2 of max thrust per axis and step (1.0: the paper)
     max_episode_steps: 100
     seed: 7
   dqn:

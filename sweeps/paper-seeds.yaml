@@ -1,11 +1,12 @@
-# The paper study's seed variability: PPO trained with 5 seeds on the paper profile
-# (params.yaml, 1,015,808 steps each), every controller evaluated on the 1,000 fixed eval
-# blueprints. ~5-10 min per trial on one core of the 2-core machine (two at a time):
+# The default PPO's seed variability: PPO trained with 5 seeds on the paper profile
+# (params.yaml: the conjunction gate, throttle authority 0.2; 1,015,808 steps each), PPO and
+# the rule-based controller evaluated on the 1,000 fixed eval blueprints (the paper's recipe:
+# paper-recipe-seeds.yaml). ~5-10 min per trial on one core of the 2-core machine (two at a time):
 #   satavoid sweep sweeps/paper-seeds.yaml --num-cpus 2
 # or on a cluster (docs/sweeps.md):
 #   satavoid sweep sweeps/paper-seeds.yaml --address HEAD:6379 --tracking-uri http://HOST:5000
 name: paper-seeds
-description: PPO, 5 seeds, paper profile; the rule-based controller as the reference
+description: PPO (default recipe), 5 seeds, paper profile; the rule-based controller as the reference
 base_params: ../params.yaml
 algorithms: [ppo]
 seeds: [7, 1, 2, 3, 4]  # 7: the params.yaml seed

@@ -19,7 +19,7 @@ from satavoid.controllers.impulsive import ImpulsiveController
 from satavoid.controllers.learned import SB3Policy, dqn_action_table
 from satavoid.controllers.model_spec import save_model
 from satavoid.controllers.rule_based import RuleBasedController
-from satavoid.env.action import deadband
+from satavoid.env.action import action_head_of
 from satavoid.env.core import COLLISION, BatchedCore
 from satavoid.scenario.blueprint import Blueprint
 from satavoid.scenario.generator import ScenarioGenerator, episode_duration_s
@@ -352,8 +352,10 @@ def test_sb3_policy_acts_deterministically_on_the_observation(params, tmp_path, 
     if algo == "ppo":
         from satavoid.controllers.policies import DeadbandPolicy
 
+        c = params.training.ppo
         model = PPO(DeadbandPolicy, Stub(), n_steps=8, batch_size=8, seed=0, device="cpu",
-                    policy_kwargs={"action_deadband": params.training.ppo.action_deadband})
+                    policy_kwargs={"action_deadband": c.action_deadband,
+                                   "threat_gate": c.threat_gate, "action_scale": c.action_scale})
     else:
         model = DQN("MlpPolicy", Stub(), learning_starts=0, buffer_size=100, seed=0,
                     device="cpu")
@@ -369,10 +371,11 @@ def test_sb3_policy_acts_deterministically_on_the_observation(params, tmp_path, 
     ref, _ = model.predict(observe(core), deterministic=True)
     if algo == "dqn":
         ref = dqn_action_table(params.training.dqn.a0)[ref]
-    else:  # the PPO head: the model's predict applied the throttle deadband itself
+    else:  # the PPO head: the model's predict applied deadband, gate and authority itself
         mean = model.policy.get_distribution(model.policy.obs_to_tensor(observe(core))[0])
         raw = np.clip(mean.mode().detach().numpy(), -1, 1)
-        np.testing.assert_array_equal(
-            ref, deadband(raw, params.training.ppo.action_deadband))
+        c = params.training.ppo
+        np.testing.assert_array_equal(ref, action_head_of(raw, observe(core), c.action_deadband,
+                                                          c.threat_gate, c.action_scale))
     np.testing.assert_allclose(a, np.clip(ref, -1, 1))
     np.testing.assert_array_equal(pol.act(core), a)

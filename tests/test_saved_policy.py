@@ -17,6 +17,7 @@ import satavoid  # noqa: F401  (registers satavoid/SatAvoid-v0)
 from satavoid.config import parse_params
 from satavoid.controllers.model_spec import ModelSpecError, check_model, save_model
 from satavoid.controllers.policies import DeadbandPolicy
+from satavoid.env.observation import threat_gate
 from satavoid.env.vec_env import SatAvoidVecEnv
 from satavoid.evaluation import evaluate
 from satavoid.scenario.store import build_all, load_split
@@ -25,8 +26,8 @@ from satavoid.training import ppo
 EPISODES = 12
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory):
+@pytest.fixture(scope="module", params=[None, 3.0], ids=["no-gate", "gate-3"])
+def trained(tmp_path_factory, request):
     d = tmp_path_factory.mktemp("saved_policy")
     old = os.getcwd()
     os.chdir(d)
@@ -38,7 +39,7 @@ def trained(tmp_path_factory):
                          "validation": {"seed": 2, "episodes": 2},
                          "eval": {"seed": 3, "episodes": EPISODES}},
             "training": {"ppo": {"n_envs": 2, "n_steps": 64, "batch_size": 32,
-                                 "net_arch": [32, 32]}},
+                                 "net_arch": [32, 32], "threat_gate": request.param}},
             "evaluation": {"controllers": ["ppo"], "batch_size": 5, "telemetry": False},
             "tracking": {"tracking_uri": f"sqlite:///{d}/mlflow.db"},
         })
@@ -68,6 +69,7 @@ def test_plain_ppo_load_reproduces_the_evaluated_episodes(trained):
     model = PPO.load(str(d / "models" / "ppo" / "model.zip"), device="cpu")  # plain SB3
     assert isinstance(model.policy, DeadbandPolicy)
     assert model.policy.action_deadband == 0.05
+    assert model.policy.threat_gate == params.training.ppo.threat_gate
     env = gymnasium.make("satavoid/SatAvoid-v0", params=params)
     coasting = thrusting = 0
     for bp in load_split(params, "eval", d / "bp"):
@@ -75,6 +77,8 @@ def test_plain_ppo_load_reproduces_the_evaluated_episodes(trained):
         steps, done = 0, False
         while not done:
             action, _ = model.predict(obs, deterministic=True)
+            if model.policy.threat_gate is not None and not threat_gate(obs, 3.0)[0]:
+                assert np.all(action == 0.0)  # the gate (in the model) closed
             coasting += int(np.sum(action == 0.0))
             thrusting += int(np.sum(action != 0.0))
             obs, _, term, trunc, info = env.step(action)
@@ -99,6 +103,8 @@ def test_deterministic_actions_do_not_depend_on_the_batch(trained):
     raw = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).mode()
     raw = np.clip(raw.detach().numpy(), -1, 1)
     inside = np.abs(raw) <= 0.05
+    if model.policy.threat_gate is not None:
+        inside |= ~threat_gate(obs, model.policy.threat_gate)[:, None]
     assert inside.any() and np.all(batch[inside] == 0.0)
     assert np.all(np.sign(batch[~inside]) == np.sign(raw[~inside]))
 

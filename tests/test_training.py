@@ -293,12 +293,13 @@ def test_deadband_values():
 
 
 def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monkeypatch):
-    """The throttle the env receives in training is deadband(raw sample); the saved policy
-    (DeadbandPolicy) applies that same deadband to its deterministic output, and validation
-    and SB3Policy (evaluation) fly exactly what the model predicts."""
+    """The throttle the env receives in training is the head (deadband, conjunction gate,
+    throttle authority) of the raw sample; the saved policy (DeadbandPolicy) applies that
+    same head to its deterministic output, and validation and SB3Policy (evaluation) fly
+    exactly what the model predicts."""
     from satavoid.controllers.learned import SB3Policy, sample_head
     from satavoid.controllers.policies import DeadbandPolicy
-    from satavoid.env.action import deadband
+    from satavoid.env.action import action_head_of, deadband
     from satavoid.env.core import BatchedCore
     from satavoid.env.observation import observe
     from satavoid.env.vec_env import ActionHeadVecEnv
@@ -306,14 +307,16 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     params = tiny_params(tmp_path, curriculum=STAGES[:1],
                          ppo={"total_timesteps": 256, "n_envs": 2, "n_steps": 64,
                               "batch_size": 32, "n_epochs": 1, "net_arch": [16],
-                              "action_deadband": 0.4})
+                              "action_deadband": 0.4, "threat_gate": 2.0,
+                              "action_scale": 0.2})
     head = sample_head(params, "ppo")
     base = SatAvoidVecEnv(params, 2, seed=3)
     env = ActionHeadVecEnv(base, head)
-    env.reset()
+    obs0 = env.reset()
     raw = np.array([[0.3, -0.5, 1.0], [-0.4, 0.7, 0.0]])
     env.step_async(raw)
-    np.testing.assert_allclose(base._actions, deadband(raw, 0.4))
+    np.testing.assert_allclose(base._actions, action_head_of(raw, obs0, 0.4, 2.0, 0.2))
+    np.testing.assert_allclose(base._actions, deadband(raw, 0.4) * 0.2)  # both gates open
     assert base._actions[0, 0] == 0.0 and base._actions[1, 0] == 0.0
     env.step_wait()
 
@@ -325,7 +328,7 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     obs = observe(core)
     mean = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).mode()
     mean = np.clip(mean.detach().numpy(), -1, 1)
-    want = deadband(mean, 0.4)
+    want = action_head_of(mean, obs, 0.4, 2.0, 0.2)
     assert not np.array_equal(want, mean)  # the head changes something
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], want)
     np.testing.assert_array_equal(SB3Policy(params, path, "ppo").act(core), want)

@@ -556,6 +556,16 @@ class PPOConfig(_Model):
     log_std_init: Float = -0.5  # SB3's default is 0.0 (the paper does not say)
     # action head: per-component deadband of the throttle (satavoid.env.action); 0 = paper
     action_deadband: Annotated[Float, Field(ge=0, lt=1)] = 0.05
+    # action head: the conjunction gate (satavoid.env.observation.threat_gate). A factor G:
+    # the policy's throttle is flown only while the top threat (the `relative` observation's
+    # slot 0) approaches with a projected miss below G collision radii, and is zero
+    # otherwise; None = no gate (the paper's head). Needs env.observation `relative`.
+    threat_gate: Annotated[Float, Field(gt=1, le=1000)] | None = 2.0
+    # action head: the policy's throttle authority. Its [-1, 1] output (after deadband and
+    # gate) is multiplied by this, so one control step commands at most action_scale of
+    # physics.max_thrust_mps2 per axis: a finer throttle, with the gate a dodge is built of
+    # small increments until the predicted miss clears it. 1 = the paper's head.
+    action_scale: Annotated[Float, Field(gt=0, le=1)] = 0.2
     # training episodes end (truncated, value-bootstrapped) after this many control steps
     # (Params.training_episode_steps); None, or a value >= env.max_steps: env.max_steps.
     # Validation and evaluation always run
@@ -615,13 +625,15 @@ class DQNConfig(_Model):
 
 
 class TrainingConfig(_Model):
+    # the paper's three stages; the last at the eval debris radius (50 m; the paper: 100 m,
+    # params-paper-recipe.yaml): a gated policy sizes its dodge for the radius it trains on
     curriculum: tuple[CurriculumStage, ...] = (
         CurriculumStage(name="basic", steps=250_000, collision_probability=0.4,
                         debris_radius_m=25.0),
         CurriculumStage(name="intermediate", steps=350_000, collision_probability=0.6,
                         debris_radius_m=50.0),
         CurriculumStage(name="advanced", steps=400_000, collision_probability=1.0,
-                        debris_radius_m=100.0),
+                        debris_radius_m=50.0),
     )
     eval_every_steps: PosInt = 20_000
     # the learner sees reward * reward_scale (returns of O(1e3) leave PPO's value head with
@@ -1099,6 +1111,11 @@ class Params(_Model):
                     f"{why}, which must be below training.{algo}.max_episode_steps ({n}): "
                     f"{algo} training episodes would end before the encounter, so training "
                     "would never see one")
+        if self.training.ppo.threat_gate is not None and self.env.observation != "relative":
+            raise _KeyedError(
+                "training.ppo.threat_gate",
+                "training.ppo.threat_gate reads the top threat from the `relative` "
+                f"observation; env.observation is {self.env.observation!r}")
         ev = self.evaluation.episodes
         if ev is not None and ev > self.scenario.eval.episodes:
             raise _KeyedError(

@@ -10,7 +10,7 @@ Two heads, one function each:
   `dqn_action_table(a0)`, the paper's discrete set {0, +-a0 e_x, +-a0 e_y, +-a0 e_z}.
 - `action_head(params, algo)`: what `model.predict` output becomes (validation,
   evaluation, the MLflow pyfunc). A PPO model is a `satavoid.controllers.policies.
-  DeadbandPolicy`: its predict already applies the deadband (a saved model is the whole
+  DeadbandPolicy`: its predict already applies the deadband and the gate (a saved model is the whole
   policy: plain `PPO.load` + the gymnasium env fly what the pipeline evaluated), so its head
   is the [-1, 1] clip; DQN's is the action table.
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from satavoid.controllers.base import Controller
-from satavoid.env.action import deadband
+from satavoid.env.action import action_head_of
 
 ALGOS = ("ppo", "dqn")
 PRODUCER = {"ppo": "dvc repro train_ppo", "dqn": "dvc repro train_dqn"}
@@ -39,29 +39,32 @@ def dqn_action_table(a0: float) -> np.ndarray:
     return table
 
 
-def table_head(table: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+def table_head(table: np.ndarray) -> Callable[..., np.ndarray]:
     """Discrete action k -> table[k]."""
-    return lambda out: table[np.asarray(out).reshape(-1).astype(np.int64)]
+    return lambda out, obs=None: table[np.asarray(out).reshape(-1).astype(np.int64)]
 
 
-def sample_head(params, algo: str) -> Callable[[np.ndarray], np.ndarray]:
-    """Raw policy sample (training rollouts: PPO Gaussian samples or DQN indices) ->
-    throttle (n, 3) in [-1, 1]."""
+def sample_head(params, algo: str) -> Callable[..., np.ndarray]:
+    """(raw policy sample (training rollouts: PPO Gaussian samples or DQN indices), the
+    observation it was drawn on) -> throttle (n, 3) in [-1, 1]."""
     if algo == "dqn":
         return table_head(dqn_action_table(params.training.dqn.a0))
     if algo == "ppo":
-        width = float(params.training.ppo.action_deadband)
-        return lambda out: deadband(np.asarray(out, dtype=float).reshape(-1, 3), width)
+        c = params.training.ppo
+        width, gate, scale = float(c.action_deadband), c.threat_gate, float(c.action_scale)
+        return lambda out, obs=None: action_head_of(np.asarray(out, dtype=float).reshape(-1, 3),
+                                                    obs, width, gate, scale)
     raise ValueError(f"unknown algo {algo!r}; expected one of {ALGOS}")
 
 
-def action_head(params, algo: str) -> Callable[[np.ndarray], np.ndarray]:
+def action_head(params, algo: str) -> Callable[..., np.ndarray]:
     """`model.predict` output -> throttle (n, 3) in [-1, 1]: DQN's action table; for PPO
     the clip only (DeadbandPolicy.predict has applied the deadband)."""
     if algo == "dqn":
         return table_head(dqn_action_table(params.training.dqn.a0))
     if algo == "ppo":
-        return lambda out: np.clip(np.asarray(out, dtype=float).reshape(-1, 3), -1.0, 1.0)
+        return lambda out, obs=None: np.clip(np.asarray(out, dtype=float).reshape(-1, 3),
+                                             -1.0, 1.0)
     raise ValueError(f"unknown algo {algo!r}; expected one of {ALGOS}")
 
 

@@ -33,7 +33,9 @@ COMMON_KEYS = (
     "physics.max_thrust_mps2",
     "physics.control_interval_s",
 )
-HEAD_KEYS = {"ppo": ("training.ppo.action_deadband",), "dqn": ("training.dqn.a0",)}
+HEAD_KEYS = {"ppo": ("training.ppo.action_deadband", "training.ppo.threat_gate",
+                     "training.ppo.action_scale"),
+             "dqn": ("training.dqn.a0",)}
 
 
 class ModelSpecError(ValueError):
@@ -102,17 +104,19 @@ def policy_module(data: dict) -> str:
 
 
 def _ppo_head(path: Path, spec: dict, data: dict) -> None:
-    """A PPO zip must hold a DeadbandPolicy whose saved width is the recorded one."""
+    """A PPO zip must hold a DeadbandPolicy whose saved head (deadband width, conjunction
+    gate, throttle authority) is the recorded one."""
     if policy_module(data) != "satavoid.controllers.policies":
         raise ModelSpecError(
             f"{path}: its policy is {policy_module(data) or '<unknown>'}, not satavoid's "
             "DeadbandPolicy (the action deadband lives in the model); train it with "
             "`dvc repro train_ppo` (satavoid.training.ppo.make_model)")
-    width = data.get("policy_kwargs", {}).get("action_deadband")
-    want = spec["keys"].get("training.ppo.action_deadband")
-    if width != want:
-        raise ModelSpecError(f"{path}: its policy's action_deadband is {width!r}, its spec "
-                             f"records training.ppo.action_deadband {want!r}")
+    kwargs = data.get("policy_kwargs", {})
+    for kw in ("action_deadband", "threat_gate", "action_scale"):
+        have, want = kwargs.get(kw), spec["keys"].get(f"training.ppo.{kw}")
+        if have != want:
+            raise ModelSpecError(f"{path}: its policy's {kw} is {have!r}, its spec records "
+                                 f"training.ppo.{kw} {want!r}")
 
 
 def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:

@@ -7,6 +7,10 @@ to live outside the model, in the evaluator:
   kwarg saved in the zip): `predict` returns the throttle the env is to fly, so
   `PPO.load("models/ppo/model.zip").predict(obs, deterministic=True)` stepping
   `gymnasium.make("satavoid/SatAvoid-v0")` flies exactly what the pipeline evaluated;
+- the conjunction gate (`satavoid.env.action.gated`, factor `threat_gate`, a policy kwarg
+  saved in the zip; None: no gate): the throttle is zero unless the observation shows a
+  threat approaching closer than `threat_gate` collision radii;
+- the throttle authority (`action_scale`, a policy kwarg: the output is scaled by it);
 - batch invariance of the deterministic action: torch's CPU matmul picks kernels by batch
   size, so the mean action of one observation differs in the last bits (~1e-7) when it is
   computed inside a batch of 250 (the evaluator) rather than alone (a single env), and a
@@ -14,9 +18,10 @@ to live outside the model, in the evaluator:
   runs the network one observation at a time: the same kernels whatever the batch.
 
 Training is unchanged: SB3's rollouts call `forward` (stochastic samples; the raw sample is
-what the buffer's log-probability needs) and the training VecEnv applies the same
-`deadband` to what it is sent (`ActionHeadVecEnv`). Loading needs `satavoid` importable (the
-zip names this class).
+what the buffer's log-probability needs) and the training VecEnv applies the same head
+(`satavoid.env.action.action_head_of`) to what it is sent (`ActionHeadVecEnv`, with the
+observation the sample was drawn on). Loading needs `satavoid` importable (the zip names
+this class).
 """
 
 from __future__ import annotations
@@ -24,19 +29,28 @@ from __future__ import annotations
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from satavoid.env.action import deadband
+from satavoid.env.action import action_head_of
 
 
 class DeadbandPolicy(ActorCriticPolicy):
-    def __init__(self, *args, action_deadband: float = 0.0, **kwargs):
+    def __init__(self, *args, action_deadband: float = 0.0, threat_gate: float | None = None,
+                 action_scale: float = 1.0, **kwargs):
         if not 0.0 <= float(action_deadband) < 1.0:
             raise ValueError(f"action_deadband must be in [0, 1), got {action_deadband}")
+        if threat_gate is not None and not float(threat_gate) > 1.0:
+            raise ValueError(f"threat_gate must be None or > 1, got {threat_gate}")
+        if not 0.0 < float(action_scale) <= 1.0:
+            raise ValueError(f"action_scale must be in (0, 1], got {action_scale}")
         self.action_deadband = float(action_deadband)
+        self.action_scale = float(action_scale)
+        self.threat_gate = None if threat_gate is None else float(threat_gate)
         super().__init__(*args, **kwargs)
 
     def _get_constructor_parameters(self) -> dict:
         data = super()._get_constructor_parameters()
         data["action_deadband"] = self.action_deadband
+        data["threat_gate"] = self.threat_gate
+        data["action_scale"] = self.action_scale
         return data
 
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
@@ -47,7 +61,8 @@ class DeadbandPolicy(ActorCriticPolicy):
 
     def predict(self, observation, state=None, episode_start=None, deterministic=False):
         actions, state = super().predict(observation, state, episode_start, deterministic)
-        return deadband(actions, self.action_deadband), state
+        return action_head_of(actions, observation, self.action_deadband, self.threat_gate,
+                              self.action_scale), state
 
 
 def head_in_model(model) -> bool:

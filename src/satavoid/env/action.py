@@ -8,11 +8,24 @@ reward.coast_threshold_mps, a throttle of 0.33%) is out of reach, and fuel is sp
 one of the episode's 1,000 steps. The same function runs in training (SatAvoidVecEnv), in
 validation and in evaluation (SB3Policy); width 0 is the identity (the paper's head).
 Physics is unchanged: the core still clips and flies whatever throttle it is given.
+
+`gated(a, obs, miss_factor)`: the conjunction gate (training.ppo.threat_gate): the throttle
+where `satavoid.env.observation.threat_gate(obs, miss_factor)` holds, zero elsewhere. A
+policy under it can thrust only while a conjunction closer than miss_factor collision radii
+is predicted (an action mask read from the observation, as a safety shield would): it
+learns how to dodge, never to burn when nothing threatens, and it stops burning once the
+predicted miss has cleared the gate. miss_factor None: the throttle unchanged.
+
+`action_head_of(a, obs, width, miss_factor, scale)`: PPO's whole head (training.ppo:
+action_deadband, threat_gate, action_scale): deadband, gate, then times `scale`, the
+throttle authority (1: the paper's full throttle).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from satavoid.env.observation import threat_gate
 
 
 def deadband(a: np.ndarray, width: float) -> np.ndarray:
@@ -22,3 +35,21 @@ def deadband(a: np.ndarray, width: float) -> np.ndarray:
     if not width < 1.0:
         raise ValueError(f"deadband width must be in [0, 1), got {width}")
     return np.sign(a) * np.maximum(np.abs(a) - width, 0.0) / (1.0 - width)
+
+
+def gated(a: np.ndarray, obs, miss_factor: float | None) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if miss_factor is None:
+        return a
+    if obs is None:
+        raise ValueError("the conjunction gate needs the observation the action was taken on")
+    open_ = threat_gate(obs, miss_factor)
+    return np.where(open_.reshape(a.shape[:-1] + (1,)) if a.ndim > 1 else open_[0], a, 0.0)
+
+
+def action_head_of(a, obs, deadband_width: float, miss_factor: float | None,
+                   scale: float = 1.0) -> np.ndarray:
+    """PPO's whole action head, one function for training samples and saved policies:
+    deadband, then the conjunction gate, then the throttle authority `scale` (0, 1]."""
+    out = gated(deadband(a, deadband_width), obs, miss_factor)
+    return out if scale == 1.0 else out * float(scale)

@@ -99,6 +99,27 @@ def _slot_kernel(order, rel_r, rel_v, t_star, mask, basis, pos_scale, vel_scale,
             slots[b, j, 15] = 1.0
 
 
+# slot features the conjunction gate reads (see _slot_kernel and observe_f64)
+F_LOG_MISS, F_TCA, F_MASK = 13, 14, 15
+
+
+def threat_gate(obs, miss_factor: float) -> np.ndarray:
+    """Per observation row, True while the top threat (slot 0 of the `relative`
+    observation: the approaching object with the smallest projected miss) approaches
+    (time to closest approach > 0) with a projected miss below miss_factor collision radii
+    (r_eff). Read from the observation alone, so a policy applying it needs nothing else:
+    log-miss feature log10(1 + miss / r_eff) / 3 < log10(1 + miss_factor) / 3. (n,) bool for
+    obs (n, obs_dim); (1,) for one observation (obs_dim,)."""
+    o = np.asarray(obs)
+    o = o.reshape(-1, o.shape[-1])
+    if o.shape[1] < GLOBAL_FEATURES + SLOT_FEATURES:
+        raise ValueError(f"threat_gate needs the `relative` observation (>= "
+                         f"{GLOBAL_FEATURES + SLOT_FEATURES} features), got {o.shape[1]}")
+    s = o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
+    limit = np.log10(1.0 + float(miss_factor)) / 3.0
+    return (s[:, F_MASK] > 0.5) & (s[:, F_TCA] > 0.0) & (s[:, F_LOG_MISS] < limit)
+
+
 def observe(core) -> np.ndarray:
     """The policy's observation (B, obs_dim) float32, clipped to +-CLIP."""
     return np.clip(observe_f64(core), -CLIP, CLIP).astype(np.float32)

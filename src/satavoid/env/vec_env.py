@@ -35,6 +35,7 @@ class SatAvoidVecEnv(VecEnv):
         self._ret = np.zeros(n_envs)
         self._len = np.zeros(n_envs, dtype=np.int64)
         self._actions = np.zeros((n_envs, 3))
+        self._obs = None  # the observation last returned (current_obs)
         obs_space = spaces.Box(-CLIP, CLIP, shape=(obs_dim(params),), dtype=np.float32)
         act_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.render_mode = None
@@ -63,7 +64,8 @@ class SatAvoidVecEnv(VecEnv):
         self.core.load(np.arange(self.num_envs), bps)
         self._ret[:] = 0
         self._len[:] = 0
-        return observe(self.core)
+        self._obs = observe(self.core)
+        return self._obs
 
     def step_async(self, actions) -> None:
         self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 3)
@@ -85,7 +87,15 @@ class SatAvoidVecEnv(VecEnv):
             self._ret[idx] = 0
             self._len[idx] = 0
             obs = observe(self.core)
+        self._obs = obs
         return obs, (res.reward * self.reward_scale).astype(np.float32), done, infos
+
+    def current_obs(self) -> np.ndarray:
+        """The observation the next actions act on (the last one returned; recomputed from
+        the core after a checkpoint restore)."""
+        if self._obs is None:
+            self._obs = observe(self.core)
+        return self._obs
 
     def close(self) -> None:
         pass
@@ -112,15 +122,15 @@ class SatAvoidVecEnv(VecEnv):
 
 
 class ActionHeadVecEnv(VecEnvWrapper):
-    """The learner's actions through an action head (network output -> throttle (n, 3)),
-    e.g. satavoid.controllers.learned.action_head: the head the policy is evaluated with."""
+    """The learner's actions through an action head ((network output, the observation it was
+    drawn on) -> throttle (n, 3)), satavoid.controllers.learned.sample_head."""
 
     def __init__(self, venv, head, action_space=None):
         self.head = head
         super().__init__(venv, action_space=action_space or venv.action_space)
 
     def step_async(self, actions) -> None:
-        self.venv.step_async(self.head(actions))
+        self.venv.step_async(self.head(actions, self.venv.current_obs()))
 
     def step_wait(self):
         return self.venv.step_wait()

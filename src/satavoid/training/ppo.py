@@ -4,8 +4,9 @@ Hyperparameters from params.training.ppo (paper: pi and vf MLPs [256, 256, 128],
 2048, batch 256, 10 epochs, lr 3e-4 constant, ent 0.01, vf 0.5, max_grad_norm 0.5,
 gamma 0.995, gae_lambda 0.95, clip 0.2, target_kl 0.01, 8 envs, CPU, 1,000,000 steps).
 The policy is `satavoid.controllers.policies.DeadbandPolicy` (MlpPolicy + the throttle
-deadband training.ppo.action_deadband, satavoid.env.action): its deterministic predict is
-the throttle flown; training rollouts send raw samples through the same deadband.
+deadband training.ppo.action_deadband and the conjunction gate training.ppo.threat_gate,
+satavoid.env.action): its deterministic predict is the throttle flown; training rollouts
+send raw samples through the same head.
 Curriculum, validation, tracking, checkpoints and outputs: satavoid.training.common.
 SB3 trains whole rollouts, so the run ends at the first multiple of n_steps * n_envs at or
 past total_timesteps (1,015,808 for the defaults).
@@ -43,7 +44,8 @@ def make_model(params: Params, env, tensorboard_log: str | None = None) -> PPO:
         max_grad_norm=c.max_grad_norm,
         target_kl=c.target_kl,
         policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "log_std_init": c.log_std_init,
-                       "action_deadband": c.action_deadband},
+                       "action_deadband": c.action_deadband, "threat_gate": c.threat_gate,
+                       "action_scale": c.action_scale},
         tensorboard_log=tensorboard_log,
         seed=c.seed,
         device="cpu",

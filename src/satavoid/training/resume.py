@@ -48,6 +48,7 @@ def restore_vecenv_state(env: SatAvoidVecEnv, state: dict) -> None:
     for k, v in state["core"].items():
         setattr(env.core, k, np.array(v, copy=True))
     env.core.blueprints = list(state["blueprints"])
+    env._obs = None  # recomputed from the restored core
 
 
 def rng_state(model) -> dict:
