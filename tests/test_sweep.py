@@ -438,6 +438,13 @@ def test_committed_sweep_files_load():
     assert len(paper.trials) == 5 and paper.algorithms == ("ppo",)
     assert {"ppo", "rule_based"} <= set(paper.controllers) and paper.seeds[0] == 7
     assert paper.trials[0].params().profile == "paper"
+    assert paper.trials[0].params().training.ppo.threat_gate == 2.0  # the defaults
+    recipe = load_sweep(root / "sweeps" / "paper-recipe-seeds.yaml")
+    assert recipe.seeds == paper.seeds and recipe.controllers == paper.controllers
+    p = recipe.trials[0].params()
+    assert (p.training.ppo.threat_gate, p.training.ppo.action_scale) == (None, 1.0)
+    assert p.training.curriculum[-1].debris_radius_m == 100.0 and p.profile == "paper"
+    assert not {t.trial_id for t in recipe.trials} & {t.trial_id for t in paper.trials}
 
 
 # --------------------------------------------------------------------------- statistics
