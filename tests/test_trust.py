@@ -197,8 +197,16 @@ with start_run(p, stage="train_ppo") as run:
 """
 
 
+def _default_signals() -> None:
+    # a test runner started in the background (nohup, `&` without job control) passes SIGINT
+    # on ignored, and Python then installs no KeyboardInterrupt handler: give the child the
+    # default disposition, as an interactive shell would
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_run_process(uri: str) -> tuple[subprocess.Popen, str]:
-    proc = subprocess.Popen([PY, "-c", _RUN_SCRIPT, uri], stdout=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([PY, "-c", _RUN_SCRIPT, uri], stdout=subprocess.PIPE, text=True,
+                            preexec_fn=_default_signals)
     run_id = proc.stdout.readline().strip()
     assert run_id, "the child did not start its run"
     return proc, run_id
