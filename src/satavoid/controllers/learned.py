@@ -10,7 +10,7 @@ Two heads, one function each:
   `dqn_action_table(a0)`, the paper's discrete set {0, +-a0 e_x, +-a0 e_y, +-a0 e_z}.
 - `action_head(params, algo)`: what `model.predict` output becomes (validation,
   evaluation, the MLflow pyfunc). A PPO model is a `satavoid.controllers.policies.
-  DeadbandPolicy`: its predict already applies the deadband and the gate (a saved model is the whole
+  DeadbandPolicy`: its predict already applies the whole head (a saved model is the whole
   policy: plain `PPO.load` + the gymnasium env fly what the pipeline evaluated), so its head
   is the [-1, 1] clip; DQN's is the action table.
 """
@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from satavoid.controllers.base import Controller
-from satavoid.env.action import action_head_of
+from satavoid.env.action import PPO_HEAD_KWARGS, action_head_of
 
 ALGOS = ("ppo", "dqn")
 PRODUCER = {"ppo": "dvc repro train_ppo", "dqn": "dvc repro train_dqn"}
@@ -50,16 +50,15 @@ def sample_head(params, algo: str) -> Callable[..., np.ndarray]:
     if algo == "dqn":
         return table_head(dqn_action_table(params.training.dqn.a0))
     if algo == "ppo":
-        c = params.training.ppo
-        width, gate, scale = float(c.action_deadband), c.threat_gate, float(c.action_scale)
+        head = [getattr(params.training.ppo, k) for k in PPO_HEAD_KWARGS]
         return lambda out, obs=None: action_head_of(np.asarray(out, dtype=float).reshape(-1, 3),
-                                                    obs, width, gate, scale)
+                                                    obs, *head)
     raise ValueError(f"unknown algo {algo!r}; expected one of {ALGOS}")
 
 
 def action_head(params, algo: str) -> Callable[..., np.ndarray]:
     """`model.predict` output -> throttle (n, 3) in [-1, 1]: DQN's action table; for PPO
-    the clip only (DeadbandPolicy.predict has applied the deadband)."""
+    the clip only (DeadbandPolicy.predict has applied the whole head)."""
     if algo == "dqn":
         return table_head(dqn_action_table(params.training.dqn.a0))
     if algo == "ppo":

@@ -19,6 +19,8 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+from satavoid.env.action import PPO_HEAD_KWARGS
+
 SPEC_FILE = "satavoid.json"
 SPEC_VERSION = 2  # 2: a PPO zip's policy is DeadbandPolicy (the action head in the model)
 # params keys whose value changes what the policy observes or what its output does
@@ -33,8 +35,7 @@ COMMON_KEYS = (
     "physics.max_thrust_mps2",
     "physics.control_interval_s",
 )
-HEAD_KEYS = {"ppo": ("training.ppo.action_deadband", "training.ppo.threat_gate",
-                     "training.ppo.action_scale"),
+HEAD_KEYS = {"ppo": tuple(f"training.ppo.{k}" for k in PPO_HEAD_KWARGS),
              "dqn": ("training.dqn.a0",)}
 
 
@@ -112,7 +113,7 @@ def _ppo_head(path: Path, spec: dict, data: dict) -> None:
             "DeadbandPolicy (the action deadband lives in the model); train it with "
             "`dvc repro train_ppo` (satavoid.training.ppo.make_model)")
     kwargs = data.get("policy_kwargs", {})
-    for kw in ("action_deadband", "threat_gate", "action_scale"):
+    for kw in PPO_HEAD_KWARGS:
         have, want = kwargs.get(kw), spec["keys"].get(f"training.ppo.{kw}")
         if have != want:
             raise ModelSpecError(f"{path}: its policy's {kw} is {have!r}, its spec records "

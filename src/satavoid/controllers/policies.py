@@ -29,7 +29,7 @@ from __future__ import annotations
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from satavoid.env.action import action_head_of
+from satavoid.env.action import PPO_HEAD_KWARGS, action_head_of
 
 
 class DeadbandPolicy(ActorCriticPolicy):
@@ -48,9 +48,7 @@ class DeadbandPolicy(ActorCriticPolicy):
 
     def _get_constructor_parameters(self) -> dict:
         data = super()._get_constructor_parameters()
-        data["action_deadband"] = self.action_deadband
-        data["threat_gate"] = self.threat_gate
-        data["action_scale"] = self.action_scale
+        data.update({k: getattr(self, k) for k in PPO_HEAD_KWARGS})
         return data
 
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:

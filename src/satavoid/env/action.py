@@ -17,8 +17,8 @@ learns how to dodge, never to burn when nothing threatens, and it stops burning 
 predicted miss has cleared the gate. miss_factor None: the throttle unchanged.
 
 `action_head_of(a, obs, width, miss_factor, scale)`: PPO's whole head (training.ppo:
-action_deadband, threat_gate, action_scale): deadband, gate, then times `scale`, the
-throttle authority (1: the paper's full throttle).
+action_deadband, threat_gate, action_scale, the names in PPO_HEAD_KWARGS): deadband, gate,
+then times `scale`, the throttle authority (1: the paper's full throttle).
 """
 
 from __future__ import annotations
@@ -26,6 +26,10 @@ from __future__ import annotations
 import numpy as np
 
 from satavoid.env.observation import threat_gate
+
+# PPO's action-head settings: training.ppo.<name>, DeadbandPolicy's kwargs of the same
+# names (saved in the model zip) and the model spec's recorded keys, in one list
+PPO_HEAD_KWARGS = ("action_deadband", "threat_gate", "action_scale")
 
 
 def deadband(a: np.ndarray, width: float) -> np.ndarray:
@@ -43,8 +47,8 @@ def gated(a: np.ndarray, obs, miss_factor: float | None) -> np.ndarray:
         return a
     if obs is None:
         raise ValueError("the conjunction gate needs the observation the action was taken on")
-    open_ = threat_gate(obs, miss_factor)
-    return np.where(open_.reshape(a.shape[:-1] + (1,)) if a.ndim > 1 else open_[0], a, 0.0)
+    open_ = threat_gate(obs, miss_factor).reshape(a.shape[:-1] + (1,))
+    return np.where(open_, a, 0.0)
 
 
 def action_head_of(a, obs, deadband_width: float, miss_factor: float | None,

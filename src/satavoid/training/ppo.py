@@ -4,9 +4,9 @@ Hyperparameters from params.training.ppo (paper: pi and vf MLPs [256, 256, 128],
 2048, batch 256, 10 epochs, lr 3e-4 constant, ent 0.01, vf 0.5, max_grad_norm 0.5,
 gamma 0.995, gae_lambda 0.95, clip 0.2, target_kl 0.01, 8 envs, CPU, 1,000,000 steps).
 The policy is `satavoid.controllers.policies.DeadbandPolicy` (MlpPolicy + the throttle
-deadband training.ppo.action_deadband and the conjunction gate training.ppo.threat_gate,
-satavoid.env.action): its deterministic predict is the throttle flown; training rollouts
-send raw samples through the same head.
+deadband training.ppo.action_deadband, the conjunction gate training.ppo.threat_gate and
+the throttle authority training.ppo.action_scale, satavoid.env.action): its deterministic
+predict is the throttle flown; training rollouts send raw samples through the same head.
 Curriculum, validation, tracking, checkpoints and outputs: satavoid.training.common.
 SB3 trains whole rollouts, so the run ends at the first multiple of n_steps * n_envs at or
 past total_timesteps (1,015,808 for the defaults).
@@ -22,6 +22,7 @@ from stable_baselines3 import PPO
 from satavoid.config import Params, resolve_params
 from satavoid.controllers.learned import sample_head
 from satavoid.controllers.policies import DeadbandPolicy
+from satavoid.env.action import PPO_HEAD_KWARGS
 from satavoid.env.vec_env import ActionHeadVecEnv
 from satavoid.training.common import AlgoSpec, TrainResult, run_training
 
@@ -44,8 +45,7 @@ def make_model(params: Params, env, tensorboard_log: str | None = None) -> PPO:
         max_grad_norm=c.max_grad_norm,
         target_kl=c.target_kl,
         policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "log_std_init": c.log_std_init,
-                       "action_deadband": c.action_deadband, "threat_gate": c.threat_gate,
-                       "action_scale": c.action_scale},
+                       **{k: getattr(c, k) for k in PPO_HEAD_KWARGS}},
         tensorboard_log=tensorboard_log,
         seed=c.seed,
         device="cpu",
