@@ -1,6 +1,7 @@
 # The paper's learner recipe (the ablation of issue 18's defaults): PPO's action head without
-# the conjunction gate and at full throttle authority, and the paper's curriculum (the last
-# stage at a 100 m debris radius). Apply onto a copy of params.yaml with
+# the conjunction gate, at full constant throttle authority, in any direction, and the
+# paper's curriculum (the last stage at a 100 m debris radius). Apply onto a copy of
+# params.yaml with
 #   satavoid apply-profile params-paper-recipe.yaml --params P
 # (README "Results": the 5-seed study of this recipe is reports/sweeps/paper-recipe-seeds/).
 profile: paper
@@ -12,3 +13,5 @@ training:
   ppo:
     threat_gate: null
     action_scale: 1.0
+    urgency_tca_s: null
+    encounter_plane: false

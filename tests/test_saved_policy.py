@@ -26,7 +26,8 @@ from satavoid.training import ppo
 EPISODES = 12
 
 
-@pytest.fixture(scope="module", params=[None, 3.0], ids=["no-gate", "gate-3"])
+@pytest.fixture(scope="module", params=[(None, None), (3.0, None), (3.0, 30.0)],
+                ids=["no-gate", "gate-3", "gate-3-urgency-30"])
 def trained(tmp_path_factory, request):
     d = tmp_path_factory.mktemp("saved_policy")
     old = os.getcwd()
@@ -39,7 +40,8 @@ def trained(tmp_path_factory, request):
                          "validation": {"seed": 2, "episodes": 2},
                          "eval": {"seed": 3, "episodes": EPISODES}},
             "training": {"ppo": {"n_envs": 2, "n_steps": 64, "batch_size": 32,
-                                 "net_arch": [32, 32], "threat_gate": request.param}},
+                                 "net_arch": [32, 32], "threat_gate": request.param[0],
+                                 "urgency_tca_s": request.param[1]}},
             "evaluation": {"controllers": ["ppo"], "batch_size": 5, "telemetry": False},
             "tracking": {"tracking_uri": f"sqlite:///{d}/mlflow.db"},
         })
@@ -70,6 +72,7 @@ def test_plain_ppo_load_reproduces_the_evaluated_episodes(trained):
     assert isinstance(model.policy, DeadbandPolicy)
     assert model.policy.action_deadband == 0.05
     assert model.policy.threat_gate == params.training.ppo.threat_gate
+    assert model.policy.urgency_tca_s == params.training.ppo.urgency_tca_s
     env = gymnasium.make("satavoid/SatAvoid-v0", params=params)
     coasting = thrusting = 0
     for bp in load_split(params, "eval", d / "bp"):

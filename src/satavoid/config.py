@@ -536,6 +536,15 @@ class CurriculumStage(_Model):
     steps: PosInt
     collision_probability: Prob
     debris_radius_m: PosFloat
+    # the stage's warning time: scenario.collision.ttc_steps for its draws (None: the
+    # scenario's own); validated like it, against the training episode lengths
+    ttc_steps: tuple[PosInt, PosInt] | None = None
+
+    @model_validator(mode="after")
+    def _ttc_order(self):
+        if self.ttc_steps is not None and self.ttc_steps[0] > self.ttc_steps[1]:
+            raise _KeyedError("ttc_steps", f"ttc_steps {list(self.ttc_steps)}: low above high")
+        return self
 
 
 class PPOConfig(_Model):
@@ -566,6 +575,17 @@ class PPOConfig(_Model):
     # physics.max_thrust_mps2 per axis: a finer throttle, with the gate a dodge is built of
     # small increments until the predicted miss clears it. 1 = the paper's head.
     action_scale: Annotated[Float, Field(gt=0, le=1)] = 0.2
+    # action head: urgency. With a time T (s), the authority grows as the top threat's time
+    # to closest approach t shrinks below T / action_scale: clip(T / t, action_scale, 1)
+    # (satavoid.env.action.authority), so a short warning still gets the miss a dodge needs
+    # (the miss a burn buys is ~ delta-v x t). None: the constant action_scale. Needs
+    # env.observation `relative`.
+    urgency_tca_s: PosFloat | None = 45.0
+    # action head: thrust in the encounter plane only. The throttle's component along the top
+    # threat's relative velocity (it moves the time of closest approach, not the miss) is
+    # removed (satavoid.env.action.encounter_plane). Needs env.observation `relative` and
+    # physics.thrust_frame `rtn` (the observation's frame). False: the paper's head.
+    encounter_plane: bool = True
     # training episodes end (truncated, value-bootstrapped) after this many control steps
     # (Params.training_episode_steps); None, or a value >= env.max_steps: env.max_steps.
     # Validation and evaluation always run
@@ -1103,6 +1123,18 @@ class Params(_Model):
                 "scenario.collision.ttc_steps",
                 f"{why}, which must be below env.max_steps ({self.env.max_steps}): the "
                 "encounter would fall at or past the end of the episode")
+        for i, st in enumerate(self.training.curriculum):
+            if st.ttc_steps is None:
+                continue
+            for name, n in [("env.max_steps", self.env.max_steps)] + [
+                    (f"training.{a}.max_episode_steps", getattr(self.training, a).max_episode_steps)
+                    for a in ("ppo", "dqn")]:
+                if n is not None and st.ttc_steps[1] >= n:
+                    raise _KeyedError(
+                        f"training.curriculum.{i}.ttc_steps",
+                        f"curriculum stage {st.name!r}: ttc_steps[1] = {st.ttc_steps[1]} must "
+                        f"be below {name} ({n}): its encounters would fall at or past the "
+                        "end of the training episodes")
         for algo in ("ppo", "dqn"):
             n = getattr(self.training, algo).max_episode_steps
             if n is not None and ttc_hi >= n:
@@ -1116,6 +1148,19 @@ class Params(_Model):
                 "training.ppo.threat_gate",
                 "training.ppo.threat_gate reads the top threat from the `relative` "
                 f"observation; env.observation is {self.env.observation!r}")
+        if self.training.ppo.urgency_tca_s is not None and self.env.observation != "relative":
+            raise _KeyedError(
+                "training.ppo.urgency_tca_s",
+                "training.ppo.urgency_tca_s reads the top threat's time to closest approach "
+                f"from the `relative` observation; env.observation is {self.env.observation!r}")
+        if self.training.ppo.encounter_plane and (self.env.observation != "relative"
+                                                  or self.physics.thrust_frame != "rtn"):
+            raise _KeyedError(
+                "training.ppo.encounter_plane",
+                "training.ppo.encounter_plane reads the top threat's relative velocity from the "
+                "`relative` observation, in the RTN frame the throttle must share; env."
+                f"observation is {self.env.observation!r}, physics.thrust_frame "
+                f"{self.physics.thrust_frame!r}")
         ev = self.evaluation.episodes
         if ev is not None and ev > self.scenario.eval.episodes:
             raise _KeyedError(

@@ -38,6 +38,11 @@ COMMON_KEYS = (
 HEAD_KEYS = {"ppo": tuple(f"training.ppo.{k}" for k in PPO_HEAD_KWARGS),
              "dqn": ("training.dqn.a0",)}
 
+# keys recorded since a later release, with the value a spec without them was trained with
+# (the setting did not exist then: its "off" value), so older models still load
+ABSENT_MEANS = {"training.ppo.urgency_tca_s": None, "training.ppo.encounter_plane": False}
+_MISSING = object()
+
 
 class ModelSpecError(ValueError):
     """A model that does not fit the params in use; the message names what differs."""
@@ -114,7 +119,8 @@ def _ppo_head(path: Path, spec: dict, data: dict) -> None:
             "`dvc repro train_ppo` (satavoid.training.ppo.make_model)")
     kwargs = data.get("policy_kwargs", {})
     for kw in PPO_HEAD_KWARGS:
-        have, want = kwargs.get(kw), spec["keys"].get(f"training.ppo.{kw}")
+        key = f"training.ppo.{kw}"
+        have, want = kwargs.get(kw), spec["keys"].get(key, ABSENT_MEANS.get(key))
         if have != want:
             raise ModelSpecError(f"{path}: its policy's {kw} is {have!r}, its spec records "
                                  f"training.ppo.{kw} {want!r}")
@@ -146,8 +152,9 @@ def check_model(path: str | Path, params, algo: str) -> dict[str, Any]:
             + ("the action deadband now lives in the model's policy" if algo == "ppo"
                else "the spec changed") + f"); retrain with `dvc repro train_{algo}`")
     want = model_spec(params, algo)
-    diffs = [f"{k}: model trained with {spec['keys'].get(k, '<absent>')!r}, params have "
-             f"{v!r}" for k, v in want["keys"].items() if spec["keys"].get(k, object()) != v]
+    have = {k: spec["keys"].get(k, ABSENT_MEANS.get(k, _MISSING)) for k in want["keys"]}
+    diffs = [f"{k}: model trained with {'<absent>' if have[k] is _MISSING else repr(have[k])}, "
+             f"params have {v!r}" for k, v in want["keys"].items() if have[k] != v]
     if spec.get("obs_dim") != want["obs_dim"]:
         diffs.append(f"observation dimension: model {spec.get('obs_dim')}, params give "
                      f"{want['obs_dim']}")

@@ -204,6 +204,8 @@ training:
     action_deadband: 0.05
     threat_gate: 2.0  # conjunction gate: thrust only while the top threat's projected miss < 2 collision radii (null: the paper)
     action_scale: 0.2  # throttle authority: at most 0.2 of max thrust per axis and step (1.0: the paper)
+    urgency_tca_s: 45.0  # authority clip(45 s / tca, action_scale, 1): full throttle for a threat <= 45 s away (null: constant)
+    encounter_plane: true  # no thrust along the top threat's relative velocity (false: the paper)
     max_episode_steps: 100
     seed: 7
   dqn:

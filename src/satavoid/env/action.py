@@ -16,20 +16,36 @@ is predicted (an action mask read from the observation, as a safety shield would
 learns how to dodge, never to burn when nothing threatens, and it stops burning once the
 predicted miss has cleared the gate. miss_factor None: the throttle unchanged.
 
-`action_head_of(a, obs, width, miss_factor, scale)`: PPO's whole head (training.ppo:
-action_deadband, threat_gate, action_scale, the names in PPO_HEAD_KWARGS): deadband, gate,
-then times `scale`, the throttle authority (1: the paper's full throttle).
+`authority(obs, scale, urgency_tca_s)`: the throttle authority, per observation row.
+`scale` (training.ppo.action_scale) alone: a constant. With urgency_tca_s = T
+(training.ppo.urgency_tca_s) it grows as the top threat's time to closest approach t
+shrinks: clip(T / t, scale, 1). The miss a burn buys is about (delta-v) x t, so a fine
+throttle that builds a dodge from small increments at t ~ 200 s (the trained warning) still
+reaches the same miss per step when the warning is short: at t <= T the whole of
+physics.max_thrust_mps2. None: the constant `scale`.
+
+`encounter_plane(a, obs)`: the throttle without its component along the top threat's
+relative velocity (the observation's unit vector, in the RTN thrust frame), clipped to
+[-1, 1]: to first order a burn along the relative velocity only shifts the time of closest
+approach, not the miss, so that component is fuel spent for nothing (an operator
+manoeuvres in the encounter plane). No threat shown: the throttle unchanged.
+
+`action_head_of(a, obs, width, miss_factor, scale, urgency_tca_s, plane)`: PPO's whole head
+(training.ppo: action_deadband, threat_gate, action_scale, urgency_tca_s, encounter_plane,
+the names in PPO_HEAD_KWARGS): deadband, gate, encounter plane, then times the authority
+(1: the paper's full throttle).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from satavoid.env.observation import threat_gate
+from satavoid.env.observation import threat_direction, threat_gate, threat_tca_s
 
 # PPO's action-head settings: training.ppo.<name>, DeadbandPolicy's kwargs of the same
 # names (saved in the model zip) and the model spec's recorded keys, in one list
-PPO_HEAD_KWARGS = ("action_deadband", "threat_gate", "action_scale")
+PPO_HEAD_KWARGS = ("action_deadband", "threat_gate", "action_scale", "urgency_tca_s",
+                   "encounter_plane")
 
 
 def deadband(a: np.ndarray, width: float) -> np.ndarray:
@@ -51,9 +67,38 @@ def gated(a: np.ndarray, obs, miss_factor: float | None) -> np.ndarray:
     return np.where(open_, a, 0.0)
 
 
+def authority(obs, scale: float, urgency_tca_s: float | None) -> np.ndarray | float:
+    """The throttle authority: `scale`, or per observation row (n, 1)
+    clip(urgency_tca_s / tca, scale, 1) with tca the top threat's time to closest approach
+    (`threat_tca_s`; no approaching threat: `scale`)."""
+    if urgency_tca_s is None:
+        return float(scale)
+    if obs is None:
+        raise ValueError("the urgency authority needs the observation the action was taken on")
+    tca = threat_tca_s(obs)
+    with np.errstate(divide="ignore"):
+        ratio = np.where(tca > 0.0, float(urgency_tca_s) / np.maximum(tca, 1e-300), 0.0)
+    return np.clip(ratio, float(scale), 1.0)[:, None]
+
+
+def encounter_plane(a: np.ndarray, obs) -> np.ndarray:
+    a = np.asarray(a, dtype=float)
+    if obs is None:
+        raise ValueError("the encounter-plane head needs the observation the action was "
+                         "taken on")
+    u = threat_direction(obs).reshape(a.shape)
+    along = np.sum(a * u, axis=-1, keepdims=True)
+    return np.clip(a - along * u, -1.0, 1.0)
+
+
 def action_head_of(a, obs, deadband_width: float, miss_factor: float | None,
-                   scale: float = 1.0) -> np.ndarray:
+                   scale: float = 1.0, urgency_tca_s: float | None = None,
+                   plane: bool = False) -> np.ndarray:
     """PPO's whole action head, one function for training samples and saved policies:
-    deadband, then the conjunction gate, then the throttle authority `scale` (0, 1]."""
+    deadband, the conjunction gate, the encounter plane, then the throttle authority."""
     out = gated(deadband(a, deadband_width), obs, miss_factor)
-    return out if scale == 1.0 else out * float(scale)
+    if plane:
+        out = encounter_plane(out, obs)
+    if urgency_tca_s is None:
+        return out if scale == 1.0 else out * float(scale)
+    return out * authority(obs, scale, urgency_tca_s).reshape(out.shape[:-1] + (1,))

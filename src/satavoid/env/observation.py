@@ -101,6 +101,7 @@ def _slot_kernel(order, rel_r, rel_v, t_star, mask, basis, pos_scale, vel_scale,
 
 # slot features the conjunction gate reads (see _slot_kernel and observe_f64)
 F_LOG_MISS, F_TCA, F_MASK = 13, 14, 15
+F_UNIT_VEL = slice(6, 9)  # the unit relative velocity in the agent's RTN frame
 
 
 def threat_gate(obs, miss_factor: float) -> np.ndarray:
@@ -118,6 +119,35 @@ def threat_gate(obs, miss_factor: float) -> np.ndarray:
     s = o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
     limit = np.log10(1.0 + float(miss_factor)) / 3.0
     return (s[:, F_MASK] > 0.5) & (s[:, F_TCA] > 0.0) & (s[:, F_LOG_MISS] < limit)
+
+
+def threat_tca_s(obs) -> np.ndarray:
+    """Per observation row, the top threat's time to closest approach (s) as the `relative`
+    observation shows it (slot 0's tca feature x TCA_SCALE_S: capped at
+    env.threat_horizon_s; 0 for an empty slot or a receding object). (n,) float64."""
+    o = np.asarray(obs)
+    o = o.reshape(-1, o.shape[-1])
+    if o.shape[1] < GLOBAL_FEATURES + SLOT_FEATURES:
+        raise ValueError(f"threat_tca_s needs the `relative` observation (>= "
+                         f"{GLOBAL_FEATURES + SLOT_FEATURES} features), got {o.shape[1]}")
+    s = o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
+    return np.where(s[:, F_MASK] > 0.5, s[:, F_TCA].astype(np.float64) * TCA_SCALE_S, 0.0)
+
+
+def threat_direction(obs) -> np.ndarray:
+    """Per observation row, the top threat's unit relative velocity in the agent's RTN frame
+    (slot 0's features 6-8, renormalised after the float32 cast); zero unless slot 0 holds
+    an approaching object (time to closest approach > 0). (n, 3) float64."""
+    o = np.asarray(obs)
+    o = o.reshape(-1, o.shape[-1])
+    if o.shape[1] < GLOBAL_FEATURES + SLOT_FEATURES:
+        raise ValueError(f"threat_direction needs the `relative` observation (>= "
+                         f"{GLOBAL_FEATURES + SLOT_FEATURES} features), got {o.shape[1]}")
+    s = o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
+    u = s[:, F_UNIT_VEL].astype(np.float64)
+    n = np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
+    shown = (s[:, F_MASK] > 0.5) & (s[:, F_TCA] > 0.0) & (n[:, 0] > 0.0)
+    return np.where(shown[:, None], u / np.where(n > 0, n, 1.0), 0.0)
 
 
 def observe(core) -> np.ndarray:

@@ -34,6 +34,7 @@ class Stage:
     name: str = "eval"
     collision_probability: float | None = None
     debris_radius_m: float | None = None
+    ttc_steps: tuple[int, int] | None = None
 
 
 def gmst_deg(epoch: datetime) -> float:
@@ -164,6 +165,7 @@ class ScenarioGenerator:
         prob = (stage.collision_probability if stage.collision_probability is not None
                 else sc.collision.probability)
         r_eff = sc.sat_radius_m + radius + sc.margin_m
+        ttc = stage.ttc_steps if stage.ttc_steps is not None else sc.collision.ttc_steps
 
         # agent: a GEO slot (synthetic) or a real GEO object (TLE)
         n_total = int(rng.integers(sc.n_debris[0], sc.n_debris[1] + 1))
@@ -190,7 +192,7 @@ class ScenarioGenerator:
         # threats, built backwards from their encounter
         th_r, th_v, tca, miss, speed = [], [], [], [], []
         for _ in range(n_threats):
-            k = int(rng.integers(sc.collision.ttc_steps[0], sc.collision.ttc_steps[1] + 1))
+            k = int(rng.integers(ttc[0], ttc[1] + 1))
             t_ca = (k - rng.uniform(0.05, 0.95)) * ctrl_s  # inside control step k
             s = float(_loguniform(rng, *sc.relative_speed_mps, 1)[0])
             u = _unit(rng, 1)[0]

@@ -30,7 +30,7 @@ class Curriculum:
             phases.append(Phase(
                 index=i, name=st.name, start=start, end=None if last else start + st.steps,
                 stage=Stage(name=st.name, collision_probability=st.collision_probability,
-                            debris_radius_m=st.debris_radius_m),
+                            debris_radius_m=st.debris_radius_m, ttc_steps=st.ttc_steps),
             ))
             start += st.steps
         if not phases:
