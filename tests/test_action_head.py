@@ -15,10 +15,10 @@ import zipfile
 import numpy as np
 import pytest
 
+from satavoid.astro.dynamics import rtn_basis
 from satavoid.config import ConfigError, parse_params
 from satavoid.controllers.learned import sample_head
 from satavoid.controllers.model_spec import SPEC_FILE, ModelSpecError, check_model, save_model
-from satavoid.astro.dynamics import rtn_basis
 from satavoid.env.action import action_head_of, authority, deadband, encounter_plane, gated
 from satavoid.env.core import BatchedCore, approaching
 from satavoid.env.observation import observe, threat_direction, threat_tca_s

@@ -18,7 +18,8 @@ R_EFF = 60.0
 
 @pytest.fixture(scope="module")
 def params():
-    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
+    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"},
+                        "training": {"ppo": {"encounter_plane": False}}})
 
 
 @pytest.fixture(scope="module")
@@ -130,7 +131,8 @@ def test_bound_positive_on_collision_courses_zero_when_clear(params, blueprints)
 def test_threats_beyond_the_episode_do_not_count(params, blueprints):
     # TCAs are 170-220 s: after the end
     # (a 10-step episode with TCAs up to step 22 is refused at load: model_copy skips that)
-    eci = make_params({"physics": {"thrust_frame": "eci"}})
+    eci = make_params({"physics": {"thrust_frame": "eci"},
+                       "training": {"ppo": {"encounter_plane": False}}})
     short = eci.model_copy(update={"env": eci.env.model_copy(update={"max_steps": 10})})
     assert (BD.dv_bounds(short, blueprints[:5]) == 0.0).all()
 

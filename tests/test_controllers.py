@@ -31,7 +31,8 @@ R_HAT, T_HAT, N_HAT = np.eye(3)  # RTN axes at TCA
 
 @pytest.fixture(scope="module")
 def params():
-    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
+    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"},
+                        "training": {"ppo": {"encounter_plane": False}}})
 
 
 def encounter(p, direction_rtn, speed, tca_s, miss_rtn=(0.0, 0.0, 0.0), extra=()) -> Blueprint:
@@ -131,7 +132,8 @@ def test_head_on_impulsive_first_burn_perpendicular_with_planned_magnitude(param
 
 def test_impulsive_holds_the_burn_for_ceil_t_star_over_dt():
     # ECI commands: the held burn is the same action vector at every step
-    params = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
+    params = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"},
+                          "training": {"ppo": {"encounter_plane": False}}})
     bp = encounter(params, *HEAD_ON)
     core = BatchedCore(params, 1, "eval", capacity=1)
     core.load([0], [bp])
@@ -267,7 +269,8 @@ def test_rule_based_ignores_padding_and_receding_objects(params):
 
 
 def test_rtn_thrust_frame_is_the_same_physical_burn():
-    p_eci = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
+    p_eci = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"},
+                         "training": {"ppo": {"encounter_plane": False}}})
     p_rtn = make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "rtn"}})
     bp = encounter(p_eci, R_HAT, 100.0, 300.0, miss_rtn=(0.0, 0.0, 20.0))
     for cls in (RuleBasedController, ImpulsiveController):
@@ -286,7 +289,8 @@ def test_rtn_thrust_frame_is_the_same_physical_burn():
 # --------------------------------------------------------------------------- (c), (d) sample
 @pytest.fixture(scope="module")
 def eval_sample():
-    p = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"}})
+    p = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"},
+                     "training": {"ppo": {"encounter_plane": False}}})
     return p, ScenarioGenerator(p).build_split("eval", 50)
 
 
@@ -351,11 +355,11 @@ def test_sb3_policy_acts_deterministically_on_the_observation(params, tmp_path, 
 
     if algo == "ppo":
         from satavoid.controllers.policies import DeadbandPolicy
+        from satavoid.env.action import PPO_HEAD_KWARGS
 
         c = params.training.ppo
         model = PPO(DeadbandPolicy, Stub(), n_steps=8, batch_size=8, seed=0, device="cpu",
-                    policy_kwargs={"action_deadband": c.action_deadband,
-                                   "threat_gate": c.threat_gate, "action_scale": c.action_scale})
+                    policy_kwargs={k: getattr(c, k) for k in PPO_HEAD_KWARGS})
     else:
         model = DQN("MlpPolicy", Stub(), learning_starts=0, buffer_size=100, seed=0,
                     device="cpu")

@@ -143,10 +143,13 @@ def test_pyfunc_reproduces_sb3policy_bit_for_bit(params, zips, logged, algo):
     if algo == "ppo":  # the Gaussian mean, before the model's own deadband
         mode = pol.model.policy.get_distribution(pol.model.policy.obs_to_tensor(obs)[0]).mode()
         raw = np.clip(mode.detach().numpy(), -1, 1)
-        # the deadband is part of the model: exact zeros where |raw| <= 0.05
-        inside = np.abs(raw) <= params.training.ppo.action_deadband
-        assert inside.any() and (~inside).any()
-        assert (got[inside] == 0).all() and (got[~inside] != 0).all()
+        # the whole head (deadband, gate, encounter plane, authority) is part of the model
+        from satavoid.env.action import PPO_HEAD_KWARGS, action_head_of
+
+        head = [getattr(params.training.ppo, k) for k in PPO_HEAD_KWARGS]
+        # (the batched mode differs from the model's one-at-a-time predict in the last bits)
+        np.testing.assert_allclose(got, action_head_of(raw, obs, *head), rtol=1e-5, atol=1e-9)
+        assert not np.allclose(got, raw)
     else:  # the DQN index went through the action table
         table = dqn_action_table(params.training.dqn.a0)
         assert np.array_equal(got, table[raw])

@@ -38,7 +38,8 @@ def run(params, bps, ctrl=None):
 
 @pytest.fixture(scope="module")
 def params():
-    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"}})
+    return make_params({"env": {"max_steps": 40}, "physics": {"thrust_frame": "eci"},
+                        "training": {"ppo": {"encounter_plane": False}}})
 
 
 @pytest.fixture(scope="module")
@@ -119,7 +120,8 @@ def test_optimal_clears_100_eval_episodes_above_the_bound(params, eval_bps):
 
 def test_rtn_thrust_frame_flies_the_same_burn(eval_bps):
     bps = eval_bps[:15]
-    eci = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"}})
+    eci = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"},
+                       "training": {"ppo": {"encounter_plane": False}}})
     rtn = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "rtn"}})
     c1, _ = run(eci, bps)
     c2, _ = run(rtn, bps)
@@ -132,6 +134,7 @@ def test_several_threats_and_multi_step_burns():
     p = make_params({
         "env": {"max_steps": 60},
         "physics": {"max_thrust_mps2": 0.01, "thrust_frame": "eci"},  # burns of 2-6 steps
+        "training": {"ppo": {"encounter_plane": False}},
         "scenario": {"collision": {"n_threats": [2, 3], "ttc_steps": [25, 50]}},
     })
     bps = ScenarioGenerator(p).build_split("eval", 20)
@@ -155,7 +158,8 @@ def test_replan_catches_an_object_missing_from_the_threat_list(eval_bps):
     hidden = [bp.replace(threat_index=np.zeros(0, np.int64), threat_tca_s=np.zeros(0),
                          threat_miss_m=np.zeros((0, 3)), threat_rel_speed_mps=np.zeros(0))
               for bp in eval_bps[:10]]
-    p = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"}})
+    p = make_params({"env": {"max_steps": 30}, "physics": {"thrust_frame": "eci"},
+                     "training": {"ppo": {"encounter_plane": False}}})
     core, _ = run(p, hidden)
     assert (core.outcome == COLLISION).all()  # coasts: nothing is listed as a threat
     p = make_params({"env": {"max_steps": 30}, "controllers": {"optimal": {"replan": True}}})

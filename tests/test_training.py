@@ -294,14 +294,14 @@ def test_deadband_values():
 
 def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monkeypatch):
     """The throttle the env receives in training is the head (deadband, conjunction gate,
-    throttle authority) of the raw sample; the saved policy (DeadbandPolicy) applies that
-    same head to its deterministic output, and validation and SB3Policy (evaluation) fly
-    exactly what the model predicts."""
+    encounter plane, throttle authority) of the raw sample; the saved policy (DeadbandPolicy)
+    applies that same head to its deterministic output, and validation and SB3Policy
+    (evaluation) fly exactly what the model predicts."""
     from satavoid.controllers.learned import SB3Policy, sample_head
     from satavoid.controllers.policies import DeadbandPolicy
-    from satavoid.env.action import action_head_of, deadband
+    from satavoid.env.action import action_head_of, authority, deadband, encounter_plane
     from satavoid.env.core import BatchedCore
-    from satavoid.env.observation import observe
+    from satavoid.env.observation import observe, threat_gate
     from satavoid.env.vec_env import ActionHeadVecEnv
 
     params = tiny_params(tmp_path, curriculum=STAGES[:1],
@@ -315,9 +315,10 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     obs0 = env.reset()
     raw = np.array([[0.3, -0.5, 1.0], [-0.4, 0.7, 0.0]])
     env.step_async(raw)
-    np.testing.assert_allclose(base._actions, action_head_of(raw, obs0, 0.4, 2.0, 0.2))
-    np.testing.assert_allclose(base._actions, deadband(raw, 0.4) * 0.2)  # both gates open
-    assert base._actions[0, 0] == 0.0 and base._actions[1, 0] == 0.0
+    np.testing.assert_allclose(base._actions, action_head_of(raw, obs0, 0.4, 2.0, 0.2, 45.0, True))
+    assert threat_gate(obs0, 2.0).all()  # both gates open: deadband, plane, authority
+    np.testing.assert_allclose(base._actions, encounter_plane(deadband(raw, 0.4), obs0)
+                               * authority(obs0, 0.2, 45.0))
     env.step_wait()
 
     model = ppo.make_model(params, env)
@@ -328,7 +329,7 @@ def test_ppo_trains_validates_and_evaluates_through_the_same_head(tmp_path, monk
     obs = observe(core)
     mean = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).mode()
     mean = np.clip(mean.detach().numpy(), -1, 1)
-    want = action_head_of(mean, obs, 0.4, 2.0, 0.2)
+    want = action_head_of(mean, obs, 0.4, 2.0, 0.2, 45.0, True)
     assert not np.array_equal(want, mean)  # the head changes something
     np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], want)
     np.testing.assert_array_equal(SB3Policy(params, path, "ppo").act(core), want)

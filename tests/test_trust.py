@@ -353,7 +353,8 @@ def test_wrong_algorithm_zip_is_named(trained, tmp_path):
     ({"env": {"position_scale_m": 50_000.0}}, "env.position_scale_m"),  # same size, new scale
     ({"env": {"relative_slots": 2}}, "env.relative_slots"),
     ({"training": {"ppo": {"action_deadband": 0.1}}}, "training.ppo.action_deadband"),
-    ({"physics": {"thrust_frame": "eci"}}, "physics.thrust_frame"),
+    ({"physics": {"thrust_frame": "eci"},
+      "training": {"ppo": {"encounter_plane": False}}}, "physics.thrust_frame"),
 ])
 def test_model_with_other_observation_settings_is_refused_naming_the_key(trained, override,
                                                                           key):

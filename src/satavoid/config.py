@@ -585,7 +585,7 @@ class PPOConfig(_Model):
     # threat's relative velocity (it moves the time of closest approach, not the miss) is
     # removed (satavoid.env.action.encounter_plane). Needs env.observation `relative` and
     # physics.thrust_frame `rtn` (the observation's frame). False: the paper's head.
-    encounter_plane: bool = True
+    encounter_plane: Bool = True
     # training episodes end (truncated, value-bootstrapped) after this many control steps
     # (Params.training_episode_steps); None, or a value >= env.max_steps: env.max_steps.
     # Validation and evaluation always run
