@@ -442,7 +442,9 @@ def test_committed_sweep_files_load():
     recipe = load_sweep(root / "sweeps" / "paper-recipe-seeds.yaml")
     assert recipe.seeds == paper.seeds and recipe.controllers == paper.controllers
     p = recipe.trials[0].params()
-    assert (p.training.ppo.threat_gate, p.training.ppo.action_scale) == (None, 1.0)
+    c = p.training.ppo
+    assert (c.threat_gate, c.action_scale, c.urgency_tca_s, c.encounter_plane) == (
+        None, 1.0, None, False)  # the paper's head
     assert p.training.curriculum[-1].debris_radius_m == 100.0 and p.profile == "paper"
     assert not {t.trial_id for t in recipe.trials} & {t.trial_id for t in paper.trials}
 

@@ -127,7 +127,8 @@ def test_params_validate_the_gate():
 
     recipe = yaml.safe_load((REPO_ROOT / "params-paper-recipe.yaml").read_text())
     c = parse_params(recipe).training
-    assert (c.ppo.threat_gate, c.ppo.action_scale) == (None, 1.0)
+    assert (c.ppo.threat_gate, c.ppo.action_scale, c.ppo.urgency_tca_s,
+            c.ppo.encounter_plane) == (None, 1.0, None, False)
     assert c.curriculum[-1].debris_radius_m == 100.0
     for bad in (0.0, 1.5):
         with pytest.raises(ConfigError, match="training.ppo.action_scale"):
