@@ -132,7 +132,7 @@ def test_a_short_warning_gets_the_miss_a_long_one_does():
 
 def test_training_env_flies_the_urgency_sample_on_the_observation_it_was_drawn_on():
     # no gate: the threat stays the top one until it passes (a gate would close on the dodge)
-    params = small(threat_gate=None, action_scale=0.2, urgency_tca_s=30.0)
+    params = small(threat_gate=None, action_scale=0.2, urgency_tca_s=30.0, encounter_plane=False)
     base = SatAvoidVecEnv(params, 2, seed=3)
     env = ActionHeadVecEnv(base, sample_head(params, "ppo"))
     obs = env.reset()
@@ -149,7 +149,7 @@ def test_training_env_flies_the_urgency_sample_on_the_observation_it_was_drawn_o
 
 def test_params_validate_urgency_and_stage_warning_time():
     c = small().training.ppo
-    assert c.urgency_tca_s == 30.0  # the default
+    assert c.urgency_tca_s == 45.0  # the default
     assert small(urgency_tca_s=None).training.ppo.urgency_tca_s is None
     for bad in (0.0, -5.0):
         with pytest.raises(ConfigError, match="training.ppo.urgency_tca_s"):
@@ -296,7 +296,7 @@ def test_params_validate_the_encounter_plane_and_it_is_in_the_model(tmp_path):
 
     from satavoid.training import ppo
 
-    assert small().training.ppo.encounter_plane is False
+    assert small().training.ppo.encounter_plane is True  # the default
     with pytest.raises(ConfigError, match="training.ppo.encounter_plane"):
         parse_params({"physics": {"thrust_frame": "eci"},
                       "training": {"ppo": {"encounter_plane": True}}})
@@ -312,4 +312,4 @@ def test_params_validate_the_encounter_plane_and_it_is_in_the_model(tmp_path):
     np.testing.assert_allclose(np.einsum("ij,ij->i", act, u)[inside], 0.0, atol=1e-9)
     check_model(path, params, "ppo")
     with pytest.raises(ModelSpecError, match="training.ppo.encounter_plane"):
-        check_model(path, small(), "ppo")
+        check_model(path, small(encounter_plane=False), "ppo")

@@ -148,7 +148,7 @@ def test_pyfunc_reproduces_sb3policy_bit_for_bit(params, zips, logged, algo):
 
         head = [getattr(params.training.ppo, k) for k in PPO_HEAD_KWARGS]
         # (the batched mode differs from the model's one-at-a-time predict in the last bits)
-        np.testing.assert_allclose(got, action_head_of(raw, obs, *head), rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(got, action_head_of(raw, obs, *head), rtol=1e-5, atol=1e-6)
         assert not np.allclose(got, raw)
     else:  # the DQN index went through the action table
         table = dqn_action_table(params.training.dqn.a0)

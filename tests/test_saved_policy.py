@@ -17,6 +17,7 @@ import satavoid  # noqa: F401  (registers satavoid/SatAvoid-v0)
 from satavoid.config import parse_params
 from satavoid.controllers.model_spec import ModelSpecError, check_model, save_model
 from satavoid.controllers.policies import DeadbandPolicy
+from satavoid.env.action import PPO_HEAD_KWARGS, action_head_of
 from satavoid.env.observation import threat_gate
 from satavoid.env.vec_env import SatAvoidVecEnv
 from satavoid.evaluation import evaluate
@@ -26,8 +27,9 @@ from satavoid.training import ppo
 EPISODES = 12
 
 
-@pytest.fixture(scope="module", params=[(None, None), (3.0, None), (3.0, 30.0)],
-                ids=["no-gate", "gate-3", "gate-3-urgency-30"])
+@pytest.fixture(scope="module", params=[(None, None, False), (3.0, None, False),
+                                        (3.0, 45.0, True)],
+                ids=["no-gate", "gate-3", "gate-3-urgency-45-plane"])
 def trained(tmp_path_factory, request):
     d = tmp_path_factory.mktemp("saved_policy")
     old = os.getcwd()
@@ -41,7 +43,8 @@ def trained(tmp_path_factory, request):
                          "eval": {"seed": 3, "episodes": EPISODES}},
             "training": {"ppo": {"n_envs": 2, "n_steps": 64, "batch_size": 32,
                                  "net_arch": [32, 32], "threat_gate": request.param[0],
-                                 "urgency_tca_s": request.param[1]}},
+                                 "urgency_tca_s": request.param[1],
+                                 "encounter_plane": request.param[2]}},
             "evaluation": {"controllers": ["ppo"], "batch_size": 5, "telemetry": False},
             "tracking": {"tracking_uri": f"sqlite:///{d}/mlflow.db"},
         })
@@ -105,11 +108,17 @@ def test_deterministic_actions_do_not_depend_on_the_batch(trained):
     assert np.array_equal(batch, single)
     raw = model.policy.get_distribution(model.policy.obs_to_tensor(obs)[0]).mode()
     raw = np.clip(raw.detach().numpy(), -1, 1)
-    inside = np.abs(raw) <= 0.05
-    if model.policy.threat_gate is not None:
-        inside |= ~threat_gate(obs, model.policy.threat_gate)[:, None]
-    assert inside.any() and np.all(batch[inside] == 0.0)
-    assert np.all(np.sign(batch[~inside]) == np.sign(raw[~inside]))
+    pol = model.policy
+    # the whole head on the batched mode (its last bits differ from the row-by-row predict)
+    want = action_head_of(raw, obs, *(getattr(pol, k) for k in PPO_HEAD_KWARGS))
+    np.testing.assert_allclose(batch, want, rtol=1e-5, atol=1e-6)
+    closed = np.zeros(len(obs), bool) if pol.threat_gate is None else ~threat_gate(
+        obs, pol.threat_gate)
+    assert np.all(batch[closed] == 0.0)
+    if not pol.encounter_plane:  # the deadband's exact zeros survive the rest of the head
+        inside = (np.abs(raw) <= 0.05) | closed[:, None]
+        assert inside.any() and np.all(batch[inside] == 0.0)
+        assert np.all(np.sign(batch[~inside]) == np.sign(raw[~inside]))
 
 
 def test_a_model_without_the_head_in_it_is_refused(trained, tmp_path):

@@ -102,7 +102,7 @@ def test_gated_heads_zero_the_throttle_exactly_where_the_gate_is_closed():
 
 
 def test_training_env_flies_the_gated_sample_on_the_observation_it_was_drawn_on():
-    params = small(threat_gate=2.0, action_scale=0.5)
+    params = small(threat_gate=2.0, action_scale=0.5, urgency_tca_s=None, encounter_plane=False)
     base = SatAvoidVecEnv(params, 2, seed=3)
     env = ActionHeadVecEnv(base, sample_head(params, "ppo"))
     obs = env.reset()
