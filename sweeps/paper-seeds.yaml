@@ -1,7 +1,8 @@
 # The default PPO's seed variability: PPO trained with 5 seeds on the paper profile
-# (params.yaml: the conjunction gate, throttle authority 0.2; 1,015,808 steps each), PPO and
-# the rule-based controller evaluated on the 1,000 fixed eval blueprints (the paper's recipe:
-# paper-recipe-seeds.yaml). ~5-10 min per trial on one core of the 2-core machine (two at a time):
+# (params.yaml: the conjunction gate, throttle authority 0.2 with urgency, the encounter
+# plane; 1,015,808 steps each), PPO and the rule-based controller evaluated on the 1,000
+# fixed eval blueprints (the paper's recipe: paper-recipe-seeds.yaml). ~13 min per trial on
+# one core of the 2-core machine (two at a time; 65 min for the five beside make repro):
 #   satavoid sweep sweeps/paper-seeds.yaml --num-cpus 2
 # or on a cluster (docs/sweeps.md):
 #   satavoid sweep sweeps/paper-seeds.yaml --address HEAD:6379 --tracking-uri http://HOST:5000
