@@ -20,29 +20,12 @@ from satavoid.config import ConfigError, parse_params
 from satavoid.controllers.learned import sample_head
 from satavoid.controllers.model_spec import SPEC_FILE, ModelSpecError, check_model, save_model
 from satavoid.env.action import action_head_of, authority, deadband, encounter_plane, gated
-from satavoid.env.core import BatchedCore, approaching
+from satavoid.env.core import approaching
 from satavoid.env.observation import observe, threat_direction, threat_tca_s
 from satavoid.env.vec_env import ActionHeadVecEnv, SatAvoidVecEnv
 from satavoid.scenario.generator import ScenarioGenerator, Stage
 from satavoid.training.curriculum import Curriculum
-
-N_EP = 24
-
-
-def small(**ppo):
-    return parse_params({
-        "env": {"max_steps": 60, "obs_debris": 6, "relative_slots": None},
-        "scenario": {"max_debris": 6, "n_debris": [2, 6]},
-        "training": {"ppo": {"n_envs": 2, "n_steps": 32, "batch_size": 16, "net_arch": [16],
-                             **ppo}},
-    })
-
-
-def core_with_episodes(params, n=N_EP, seed=5):
-    gen = ScenarioGenerator(params)
-    core = BatchedCore(params, n, "eval")
-    core.load(np.arange(n), [gen.draw((seed, 0), k, split="eval") for k in range(n)])
-    return core
+from tests.test_threat_gate import core_with_episodes, small  # the same small setup
 
 
 def test_threat_tca_agrees_with_the_cores_geometry_along_real_episodes():

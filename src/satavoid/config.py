@@ -1143,16 +1143,13 @@ class Params(_Model):
                     f"{why}, which must be below training.{algo}.max_episode_steps ({n}): "
                     f"{algo} training episodes would end before the encounter, so training "
                     "would never see one")
-        if self.training.ppo.threat_gate is not None and self.env.observation != "relative":
-            raise _KeyedError(
-                "training.ppo.threat_gate",
-                "training.ppo.threat_gate reads the top threat from the `relative` "
-                f"observation; env.observation is {self.env.observation!r}")
-        if self.training.ppo.urgency_tca_s is not None and self.env.observation != "relative":
-            raise _KeyedError(
-                "training.ppo.urgency_tca_s",
-                "training.ppo.urgency_tca_s reads the top threat's time to closest approach "
-                f"from the `relative` observation; env.observation is {self.env.observation!r}")
+        for key, reads in (("threat_gate", "the top threat"),
+                           ("urgency_tca_s", "the top threat's time to closest approach")):
+            if getattr(self.training.ppo, key) is not None and self.env.observation != "relative":
+                raise _KeyedError(
+                    f"training.ppo.{key}",
+                    f"training.ppo.{key} reads {reads} from the `relative` observation; "
+                    f"env.observation is {self.env.observation!r}")
         if self.training.ppo.encounter_plane and (self.env.observation != "relative"
                                                   or self.physics.thrust_frame != "rtn"):
             raise _KeyedError(

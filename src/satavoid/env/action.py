@@ -99,6 +99,5 @@ def action_head_of(a, obs, deadband_width: float, miss_factor: float | None,
     out = gated(deadband(a, deadband_width), obs, miss_factor)
     if plane:
         out = encounter_plane(out, obs)
-    if urgency_tca_s is None:
-        return out if scale == 1.0 else out * float(scale)
-    return out * authority(obs, scale, urgency_tca_s).reshape(out.shape[:-1] + (1,))
+    auth = authority(obs, scale, urgency_tca_s)  # a float, or per row (n, 1)
+    return out * (auth if np.isscalar(auth) else auth.reshape(out.shape[:-1] + (1,)))

@@ -104,6 +104,18 @@ F_LOG_MISS, F_TCA, F_MASK = 13, 14, 15
 F_UNIT_VEL = slice(6, 9)  # the unit relative velocity in the agent's RTN frame
 
 
+def top_slot(obs, reader: str) -> np.ndarray:
+    """Slot 0's features (the top threat) of each row of a `relative` observation: (n,
+    SLOT_FEATURES) for obs (n, obs_dim) or (obs_dim,). ValueError naming `reader` for an
+    observation too short to be `relative`."""
+    o = np.asarray(obs)
+    o = o.reshape(-1, o.shape[-1])
+    if o.shape[1] < GLOBAL_FEATURES + SLOT_FEATURES:
+        raise ValueError(f"{reader} needs the `relative` observation (>= "
+                         f"{GLOBAL_FEATURES + SLOT_FEATURES} features), got {o.shape[1]}")
+    return o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
+
+
 def threat_gate(obs, miss_factor: float) -> np.ndarray:
     """Per observation row, True while the top threat (slot 0 of the `relative`
     observation: the approaching object with the smallest projected miss) approaches
@@ -111,12 +123,7 @@ def threat_gate(obs, miss_factor: float) -> np.ndarray:
     (r_eff). Read from the observation alone, so a policy applying it needs nothing else:
     log-miss feature log10(1 + miss / r_eff) / 3 < log10(1 + miss_factor) / 3. (n,) bool for
     obs (n, obs_dim); (1,) for one observation (obs_dim,)."""
-    o = np.asarray(obs)
-    o = o.reshape(-1, o.shape[-1])
-    if o.shape[1] < GLOBAL_FEATURES + SLOT_FEATURES:
-        raise ValueError(f"threat_gate needs the `relative` observation (>= "
-                         f"{GLOBAL_FEATURES + SLOT_FEATURES} features), got {o.shape[1]}")
-    s = o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
+    s = top_slot(obs, "threat_gate")
     limit = np.log10(1.0 + float(miss_factor)) / 3.0
     return (s[:, F_MASK] > 0.5) & (s[:, F_TCA] > 0.0) & (s[:, F_LOG_MISS] < limit)
 
@@ -125,12 +132,7 @@ def threat_tca_s(obs) -> np.ndarray:
     """Per observation row, the top threat's time to closest approach (s) as the `relative`
     observation shows it (slot 0's tca feature x TCA_SCALE_S: capped at
     env.threat_horizon_s; 0 for an empty slot or a receding object). (n,) float64."""
-    o = np.asarray(obs)
-    o = o.reshape(-1, o.shape[-1])
-    if o.shape[1] < GLOBAL_FEATURES + SLOT_FEATURES:
-        raise ValueError(f"threat_tca_s needs the `relative` observation (>= "
-                         f"{GLOBAL_FEATURES + SLOT_FEATURES} features), got {o.shape[1]}")
-    s = o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
+    s = top_slot(obs, "threat_tca_s")
     return np.where(s[:, F_MASK] > 0.5, s[:, F_TCA].astype(np.float64) * TCA_SCALE_S, 0.0)
 
 
@@ -138,12 +140,7 @@ def threat_direction(obs) -> np.ndarray:
     """Per observation row, the top threat's unit relative velocity in the agent's RTN frame
     (slot 0's features 6-8, renormalised after the float32 cast); zero unless slot 0 holds
     an approaching object (time to closest approach > 0). (n, 3) float64."""
-    o = np.asarray(obs)
-    o = o.reshape(-1, o.shape[-1])
-    if o.shape[1] < GLOBAL_FEATURES + SLOT_FEATURES:
-        raise ValueError(f"threat_direction needs the `relative` observation (>= "
-                         f"{GLOBAL_FEATURES + SLOT_FEATURES} features), got {o.shape[1]}")
-    s = o[:, GLOBAL_FEATURES:GLOBAL_FEATURES + SLOT_FEATURES]
+    s = top_slot(obs, "threat_direction")
     u = s[:, F_UNIT_VEL].astype(np.float64)
     n = np.sqrt(np.einsum("ij,ij->i", u, u))[:, None]
     shown = (s[:, F_MASK] > 0.5) & (s[:, F_TCA] > 0.0) & (n[:, 0] > 0.0)
