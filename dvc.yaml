@@ -184,7 +184,39 @@ stages:
           cache: false
 
   # the operational GEO profile (docs/operational.md): independent of the paper branch;
-  # classical controllers for now (the learned ones come with issue 18)
+  # PPO and DQN learn when to manoeuvre and how hard (the decision head), the rule's
+  # solver computes the burn
+  train_operational_ppo:
+    cmd: python pipeline/train_operational.py ppo
+    deps: &operational_train_deps
+      - pipeline/train_operational.py
+      - src/satavoid/cli.py
+      - src/satavoid/config.py
+      - src/satavoid/fileio.py
+      - src/satavoid/tracking.py
+      - src/satavoid/determinism.py
+      - src/satavoid/controllers/model_spec.py
+      - src/satavoid/env/vec_env.py
+      - src/satavoid/operational/burns.py
+      - src/satavoid/operational/decision.py
+      - src/satavoid/operational/env.py
+      - src/satavoid/operational/scenario.py
+      - src/satavoid/operational/train.py
+      - src/satavoid/astro
+      - src/satavoid/risk
+    params: &operational_train_params
+      - operational
+      - training.torch_threads
+    outs:
+      - models/operational/ppo
+
+  train_operational_dqn:
+    cmd: python pipeline/train_operational.py dqn
+    deps: *operational_train_deps
+    params: *operational_train_params
+    outs:
+      - models/operational/dqn
+
   evaluate_operational:
     cmd: python pipeline/evaluate_operational.py
     deps:
@@ -196,6 +228,8 @@ stages:
       - src/satavoid/astro
       - src/satavoid/risk
       - src/satavoid/reporting
+      - models/operational/ppo
+      - models/operational/dqn
     params:
       - operational
       - report.dpi

@@ -37,6 +37,9 @@ evaluation:
 operational:
   events: 60
   chunk_events: 60
+  learned:  # a few hundred episodes: the smoke checks the plumbing, not the policy
+    ppo: {total_timesteps: 5376, n_envs: 8, rollout_episodes: 4, batch_size: 168, n_epochs: 2}
+    dqn: {total_timesteps: 5000, n_envs: 8, learning_starts: 1000, buffer_size: 5000}
 robustness:  # a few episodes per variant; the smoke episodes end at step 60
   episodes: 6
   variants:

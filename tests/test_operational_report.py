@@ -236,4 +236,4 @@ def test_cli_and_pipeline_entry_point(tmp_path):
     assert json.loads((out / "metrics.json").read_text())["info"]["events"] == 4
     with pytest.raises(SystemExit, match="valid"):
         main(["operational-eval", "--params", str(ROOT / "params.yaml"), "--controllers",
-              "ppo", "--out", str(out)])
+              "bogus", "--out", str(out)])

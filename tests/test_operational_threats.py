@@ -19,7 +19,10 @@ from satavoid.risk.pc import pc_foster
 
 N1 = 40  # events of the one-threat reference
 N = 200  # events of the [2, 3] profile
-P1 = parse_params({"operational": {"chunk_events": N1}})
+# the reward weights the reference numbers below were recorded with (the defaults then)
+P1 = parse_params({"operational": {"chunk_events": N1, "env": {
+    "risk_log10_floor": -5.0, "w_missed": 2.0, "w_dv_per_cmps": 1.0, "w_manoeuvre": 0.05,
+    "w_collision": 100.0}}})
 P23 = parse_params({"operational": {"chunk_events": N, "n_threats": [2, 3]}})
 CFG = P23.operational
 
@@ -71,13 +74,17 @@ def test_one_threat_profile_reproduces_the_reference_numbers():
     cfg = P1.operational
     e = S.generate(cfg, np.arange(N1))
     assert e.n_slots == 1 and (e.n_threats == 1).all()
-    assert e.pc[:4, 0].tolist() == REF_PC0 and e.pc[:4, -1].tolist() == REF_PCF
+    # to the last bits: the recording machine and an AMD EPYC one differ by 1-2 ulp here
+    np.testing.assert_allclose(e.pc[:4, 0], REF_PC0, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(e.pc[:4, -1], REF_PCF, rtol=1e-12, atol=1e-300)
     r = evaluate_chunk(e, cfg)
+    # the burn solvers stop at a tolerance: a last-bit input difference moves their burns by
+    # ~1e-12 relative (2.5e-12 measured on the AMD EPYC machine), so 1e-9 here
     for c, (dv, pcf, man, miss) in REF.items():
-        assert r[c]["dv_mps"].sum() == pytest.approx(dv, rel=1e-12, abs=0)
-        assert r[c]["pc_final"].sum() == pytest.approx(pcf, rel=1e-12)
+        assert r[c]["dv_mps"].sum() == pytest.approx(dv, rel=1e-9, abs=0)
+        assert r[c]["pc_final"].sum() == pytest.approx(pcf, rel=1e-9)
         assert int(r[c]["manoeuvres"].sum()) == man
-        assert r[c]["miss_true_m"].min() == pytest.approx(miss, rel=1e-12)
+        assert r[c]["miss_true_m"].min() == pytest.approx(miss, rel=1e-9)
     core = OE.OperationalCore(P1, N1)
     core.load(np.arange(N1), OE.EventSource(cfg, cfg.seed).get(np.arange(N1)))
     rng = np.random.default_rng(7)

@@ -333,6 +333,50 @@ def _operational_eval_options(ap: argparse.ArgumentParser) -> None:
 
 
 register(Subcommand("operational-eval", "the operational GEO conjunction profile: classical "
-                    "controllers on operational.events events -> --out (metrics.json, "
-                    "headline.json, table.*, figures/, cdm/)", _operational_eval_options,
-                    "satavoid.operational.evaluate:cli_run"))
+                    "and learned controllers on operational.events events -> --out "
+                    "(metrics.json, headline.json, table.*, figures/, cdm/)",
+                    _operational_eval_options, "satavoid.operational.evaluate:cli_run"))
+
+
+def _operational_train_options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("algo", choices=("ppo", "dqn"))
+    ap.add_argument("--out", default=None, help="output folder (default: "
+                    "models/operational/<algo>)")
+    ap.add_argument("--seed", type=int, default=None, help="model seed (default: "
+                    "operational.learned.<algo>.seed)")
+
+
+def _operational_train(args: argparse.Namespace) -> int:
+    import json
+
+    from satavoid.config import resolve_params
+    from satavoid.operational.train import train
+
+    params = resolve_params(args.params)
+    out = args.out or params.path(f"models/operational/{args.algo}")
+    print(json.dumps(train(params, args.algo, out, seed=args.seed)))
+    return 0
+
+
+register(Subcommand("operational-train", "train a learned controller (PPO or DQN) on the "
+                    "operational profile's decision env -> models/operational/<algo>",
+                    _operational_train_options, _operational_train))
+
+
+def _operational_seeds_options(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--seeds", default=None, metavar="S1,S2", help="model seeds (default: "
+                    "operational.learned.seeds)")
+    ap.add_argument("--algos", default="ppo,dqn", metavar="A,B")
+    ap.add_argument("--events", type=int, default=None, help="evaluation events (default: "
+                    "operational.events)")
+    ap.add_argument("--work", default=None, help="models and per-seed metrics (default: "
+                    ".cache/operational-seeds)")
+    ap.add_argument("--out", default=None, help="summary folder (default: "
+                    "reports/operational/seeds)")
+    ap.add_argument("--jobs", type=int, default=1, help="trainings run at once")
+
+
+register(Subcommand("operational-seeds", "the learned operational controllers over several "
+                    "training seeds against the rule: mean, worst seed, IQM with bootstrap "
+                    "intervals -> reports/operational/seeds", _operational_seeds_options,
+                    "satavoid.operational.seeds:cli_run"))

@@ -612,11 +612,13 @@ class PPOConfig(_Model):
         return self
 
 
-class DQNConfig(_Model):
+class _DQNHyper(_Model):
+    """SB3 DQN's hyperparameters, shared by the paper profile's DQN (DQNConfig) and the
+    operational one (OperationalDQNConfig), which override the defaults they change."""
+
     total_timesteps: PosInt = 1_000_000
     n_envs: PosInt = 8
     net_arch: tuple[PosInt, ...] = (64, 64)
-    a0: Annotated[Float, Field(gt=0, le=1)] = 1.0
     learning_rate: PosFloat = 3e-4
     buffer_size: PosInt = 200_000
     learning_starts: NonNegInt = 10_000
@@ -628,20 +630,24 @@ class DQNConfig(_Model):
     exploration_fraction: Prob = 0.1
     exploration_final_eps: Prob = 0.05
     max_grad_norm: PosFloat = 0.5
-    # as training.ppo.max_episode_steps (Params.training_episode_steps); DQN did worse with
-    # 200-step episodes than with env.max_steps
-    max_episode_steps: PosInt | None = None
     seed: Seed = 11
     log_every_steps: PosInt = 10_000  # progress.csv / MLflow row interval (PPO: every rollout)
 
     @model_validator(mode="after")
-    def _starts(self) -> DQNConfig:
+    def _starts(self) -> _DQNHyper:
         if self.learning_starts >= self.total_timesteps:
             raise _KeyedError(
                 "learning_starts",
                 f"learning_starts ({self.learning_starts}) is not below total_timesteps "
                 f"({self.total_timesteps}): DQN would never train")
         return self
+
+
+class DQNConfig(_DQNHyper):
+    a0: Annotated[Float, Field(gt=0, le=1)] = 1.0
+    # as training.ppo.max_episode_steps (Params.training_episode_steps); DQN did worse with
+    # 200-step episodes than with env.max_steps
+    max_episode_steps: PosInt | None = None
 
 
 class TrainingConfig(_Model):
@@ -747,13 +753,79 @@ class OperationalEnvConfig(_Model):
     deadband: Annotated[Float, Field(ge=0, lt=1)] = 0.005  # |a| below it: no burn
     fuel_budget_kg: PosFloat = 0.1
     w_risk: NonNegFloat = 1.0  # per decade of final Pc above 10^risk_log10_floor
-    risk_log10_floor: Float = -5.0
-    w_missed: NonNegFloat = 2.0  # final Pc above operational's action threshold
-    w_dv_per_cmps: NonNegFloat = 1.0
-    w_manoeuvre: NonNegFloat = 0.05
-    w_collision: NonNegFloat = 100.0
+    risk_log10_floor: Float = -4.3
+    w_missed: NonNegFloat = 50.0  # final Pc above operational's action threshold
+    w_dv_per_cmps: NonNegFloat = 30.0
+    w_manoeuvre: NonNegFloat = 0.1
+    w_collision: NonNegFloat = 0.0
     w_box: NonNegFloat = 10.0
     pool_events: PosInt | None = None  # None: fresh events; n: the stream cycles over n
+
+
+class OperationalPPOConfig(_Model):
+    """SB3 PPO on the operational decision env (satavoid.operational.train)."""
+
+    action: Literal["discrete", "box"] = "discrete"  # the decision head (decision.KINDS)
+    total_timesteps: PosInt = 600_000
+    n_envs: PosInt = 32
+    rollout_episodes: PosInt = 8  # PPO's n_steps = this x the decisions per episode
+    batch_size: PosInt = 336
+    n_epochs: PosInt = 10
+    learning_rate: PosFloat = 3e-4
+    gamma: Annotated[Float, Field(gt=0, le=1)] = 0.995
+    gae_lambda: Annotated[Float, Field(gt=0, le=1)] = 0.95
+    clip_range: PosFloat = 0.2
+    ent_coef: NonNegFloat = 0.0
+    vf_coef: NonNegFloat = 0.5
+    max_grad_norm: PosFloat = 0.5
+    net_arch: tuple[PosInt, ...] = (64, 64)
+    seed: Seed = 1
+    log_every_steps: PosInt = 10_000
+
+
+class OperationalDQNConfig(_DQNHyper):
+    """SB3 DQN on the operational decision env (satavoid.operational.train)."""
+
+    total_timesteps: PosInt = 600_000
+    n_envs: PosInt = 32
+    target_update_interval: PosInt = 5_000
+    exploration_final_eps: Prob = 0.01
+    max_grad_norm: PosFloat = 10.0
+    seed: Seed = 1
+
+
+class OperationalLearnedConfig(_Model):
+    """The operational profile's learned controllers (satavoid.operational.decision,
+    satavoid.operational.train): the decision head and the training runs."""
+
+    # the discrete head (DQN; PPO with action "discrete"): action i >= 1 fires with target Pc
+    # 10^targets_log10[i - 1], action 0 waits
+    targets_log10: tuple[Float, ...] = (-4.3, -5.0, -6.0)
+    # the box head (PPO with action "box"): fire if a[0] > 0, a[1] = -1 .. 1 mapped linearly
+    # onto this log10 target Pc range
+    target_log10: tuple[Float, Float] = (-6.0, -4.2)
+    # the learned controllers the evaluate_operational stage flies (models/operational/<c>)
+    # the training events' first-CDM miss spread (operational.nominal_miss_sigma_max for
+    # training only; None: the evaluation's): a smaller spread gives more conjunctions that
+    # need a manoeuvre (~2.6 % of the evaluation's events), so the rare decisions that matter
+    # are seen often enough; the evaluation keeps operational.nominal_miss_sigma_max
+    train_nominal_miss_sigma_max: PosFloat | None = 3.0
+    controllers: tuple[Literal["ppo", "dqn"], ...] = ("ppo", "dqn")
+    seeds: tuple[Seed, ...] = (1, 2, 3, 4, 5)  # `satavoid operational-seeds`
+    ppo: OperationalPPOConfig = OperationalPPOConfig()
+    dqn: OperationalDQNConfig = OperationalDQNConfig()
+
+    @model_validator(mode="after")
+    def _learned(self) -> OperationalLearnedConfig:
+        lo, hi = self.target_log10
+        if not -12.0 <= lo < hi < 0.0:
+            raise _KeyedError("target_log10", f"target_log10 must be [lo, hi] with -12 <= lo "
+                              f"< hi < 0, got [{lo}, {hi}]")
+        if not self.targets_log10 or any(not -12.0 <= t < 0.0
+                                             for t in self.targets_log10):
+            raise _KeyedError("targets_log10", "targets_log10 must be a non-empty "
+                              f"list of values in [-12, 0), got {list(self.targets_log10)}")
+        return self
 
 
 class OperationalConfig(_Model):
@@ -761,6 +833,7 @@ class OperationalConfig(_Model):
     CDM every few hours with a shrinking covariance, cm/s manoeuvres with real thrusters."""
 
     env: OperationalEnvConfig = OperationalEnvConfig()
+    learned: OperationalLearnedConfig = OperationalLearnedConfig()
     seed: Seed = 4004
     events: PosInt = 10000  # evaluation events
     # threats per event: an inclusive [min, max] range, the count drawn per event

@@ -276,13 +276,57 @@ operational:
     deadband: 0.005
     fuel_budget_kg: 0.1
     w_risk: 1.0
-    risk_log10_floor: -5.0
-    w_missed: 2.0
-    w_dv_per_cmps: 1.0
-    w_manoeuvre: 0.05
-    w_collision: 100.0
+    risk_log10_floor: -4.3
+    w_missed: 50.0
+    w_dv_per_cmps: 30.0
+    w_manoeuvre: 0.1
+    w_collision: 0.0
     w_box: 10.0
     pool_events: null
+  learned:  # learned controllers (docs/operational.md "Learned controllers")
+    # the decision head: wait, or fire with a target Pc; the rule's least-delta-v solver
+    # computes the burn that brings the current CDM's Pc to it (satavoid.operational.decision)
+    targets_log10: [-4.3, -5.0, -6.0]  # discrete head (DQN, PPO): action i >= 1, this target
+    target_log10: [-6.0, -4.2]  # box head (ppo.action box): a[1] in [-1, 1] -> log10 target
+    # training events only: first-CDM miss spread (sigmas) instead of nominal_miss_sigma_max,
+    # more conjunctions that need a manoeuvre; null: the evaluation's
+    train_nominal_miss_sigma_max: 3.0
+    controllers: [ppo, dqn]  # flown by evaluate_operational (models/operational/<c>)
+    seeds: [1, 2, 3, 4, 5]  # satavoid operational-seeds
+    ppo:
+      action: discrete  # the decision head: discrete (as DQN's) or box
+      total_timesteps: 600000
+      n_envs: 32
+      rollout_episodes: 8  # n_steps = this x 21 decisions
+      batch_size: 336
+      n_epochs: 10
+      learning_rate: 3.0e-04
+      gamma: 0.995
+      gae_lambda: 0.95
+      clip_range: 0.2
+      ent_coef: 0.0
+      vf_coef: 0.5
+      max_grad_norm: 0.5
+      net_arch: [64, 64]
+      seed: 1
+      log_every_steps: 10000
+    dqn:
+      total_timesteps: 600000
+      n_envs: 32
+      learning_rate: 3.0e-04
+      buffer_size: 200000
+      learning_starts: 10000
+      batch_size: 256
+      gamma: 0.995
+      train_freq: 4
+      gradient_steps: 1
+      target_update_interval: 5000
+      exploration_fraction: 0.1
+      exploration_final_eps: 0.01
+      max_grad_norm: 10.0
+      net_arch: [64, 64]
+      seed: 1
+      log_every_steps: 10000
   seed: 4004
   events: 10000
   n_threats: [1, 1]  # threats per event, [min, max] drawn per event (max 3)

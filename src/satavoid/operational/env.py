@@ -92,11 +92,11 @@ class OperationalEnvParams:
     deadband: float = 0.005  # |a|_2 below this: no burn (minimum impulse bit)
     fuel_budget_kg: float = 0.1  # fuel_left feature; burns beyond it are cut
     w_risk: float = 1.0  # per decade of final Pc above 10^risk_log10_floor
-    risk_log10_floor: float = -5.0  # log10(pc_target): no risk cost below it
-    w_missed: float = 2.0  # final Pc > pc_threshold (a missed event)
-    w_dv_per_cmps: float = 1.0  # per cm/s of delta-v
-    w_manoeuvre: float = 0.05  # per burn
-    w_collision: float = 100.0  # true collision (linear model: true miss < hbr)
+    risk_log10_floor: float = -4.3  # log10(pc_target): no risk cost below it
+    w_missed: float = 50.0  # final Pc > pc_threshold (a missed event)
+    w_dv_per_cmps: float = 30.0  # per cm/s of delta-v
+    w_manoeuvre: float = 0.1  # per burn
+    w_collision: float = 0.0  # true collision (linear model: true miss < hbr)
     w_box: float = 10.0  # predicted end offset outside the box
     pool_events: int | None = None  # None: fresh events; n: the stream cycles over n
 
@@ -313,7 +313,10 @@ class OperationalCore:
         """(B, 3) RTN burn (m/s) of actions (B, 3): clip, deadband, scale, fuel cut."""
         a = np.clip(np.asarray(action, float).reshape(self.n, 3), -1.0, 1.0)
         a = np.where((np.linalg.norm(a, axis=1) < self.ep.deadband)[:, None], 0.0, a)
-        dv = a * self.ep.dv_max_mps
+        return self.fuel_cut(a * self.ep.dv_max_mps)
+
+    def fuel_cut(self, dv) -> np.ndarray:
+        """RTN burns dv (B, 3), each scaled down to the delta-v the fuel left allows."""
         left = self.ep.fuel_budget_kg - (self.cfg.mass_kg - self.mass)
         m_dry = np.maximum(self.mass - np.maximum(left, 0.0), 1e-300)
         dv_left = self.ve_mps * np.log(self.mass / m_dry)
@@ -322,11 +325,16 @@ class OperationalCore:
         return dv * cut[:, None]
 
     def step(self, action) -> CoreStep:
-        """One decision for every row (all rows must be running: k < K)."""
+        """One decision for every row (all rows must be running: k < K): actions (B, 3)."""
+        return self.step_burn(self.burn_of_action(action))
+
+    def step_burn(self, dv_rtn) -> CoreStep:
+        """One decision for every row: RTN burns dv_rtn (B, 3) at the current CDM time
+        (already fuel-cut: `burn_of_action`, `fuel_cut`)."""
         if (self.k >= self.K).any():
             raise RuntimeError("OperationalCore.step on a finished episode: load() it first")
         ep, cfg = self.ep, self.cfg
-        dv_rtn = self.burn_of_action(action)
+        dv_rtn = np.asarray(dv_rtn, float).reshape(self.n, 3)
         bk = self._at(self.basis)
         dv = np.einsum("bji,bj->bi", bk, dv_rtn)  # RTN -> ECI
         mag = np.linalg.norm(dv_rtn, axis=1)
@@ -515,10 +523,15 @@ class OperationalVecEnv(VecEnv):
         return self.core.observe()
 
     def step_async(self, actions) -> None:
-        self._actions = np.asarray(actions, dtype=float).reshape(self.num_envs, 3)
+        self._actions = np.asarray(actions)
+
+    def _burn(self, actions) -> np.ndarray:
+        """RTN burns (n_envs, 3) of the actions (a front-end with other actions overrides
+        this and action_space)."""
+        return self.core.burn_of_action(actions)
 
     def step_wait(self):
-        res = self.core.step(self._actions)
+        res = self.core.step_burn(self._burn(self._actions))
         self._ret += res.reward
         obs = self.core.observe()
         infos = [{k: float(v[i]) for k, v in res.components.items()}

@@ -111,8 +111,10 @@ def _lonlat_deg(r):
         np.arcsin(r[:, 2] / np.linalg.norm(r, axis=-1)))
 
 
-def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None) -> dict[str, dict]:
-    """Per-event records {controller: {field: (n,) array}} of one generated chunk."""
+def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None, learned=None) -> dict[str, dict]:
+    """Per-event records {controller: {field: (n,) array}} of one generated chunk.
+    learned: {name: fn(ev) -> ECI burns (n, K, 3)} for controllers that are not
+    `CONTROLLERS` (the learned ones, `operational.train.policy_burns`)."""
     series = CdmSeries.from_events(ev, cfg.hbr_m)
     n, K = ev.pc.shape
     base = fly(ev, np.zeros((n, K, 3)), cfg, fm)
@@ -120,8 +122,9 @@ def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None) -> dict[str, dict]:
     f = K - 1
     top_speed = ev.speed_mps[np.arange(n), top_threat(ev)]
     res = {}
+    learned = learned or {}
     for name in controllers:
-        dv = CONTROLLERS[name](series, cfg)
+        dv = learned[name](ev) if name in learned else CONTROLLERS[name](series, cfg)
         mag = np.linalg.norm(dv, axis=-1)
         man = (mag > 0).any(axis=1)
         rows = np.flatnonzero(man)
@@ -182,17 +185,18 @@ def _subset(ev, rows):
 
 
 def evaluate(cfg, n_events: int | None = None, controllers=CLASSICAL, fm=None, *,
-             keep_dv: bool = False, progress=None):
+             keep_dv: bool = False, progress=None, learned=None):
     """Records {controller: {field: (N,) array}} over events 0 .. n_events - 1.
 
     keep_dv: also keep each controller's burns per CDM time as field "dv_cdm_mps"
     (N, K, 3) (the decision-time figure and the sample events need them). progress: an
-    object with update(n) (e.g. tqdm), told the number of events of each finished chunk."""
+    object with update(n) (e.g. tqdm), told the number of events of each finished chunk.
+    learned: as `evaluate_chunk`."""
     n_events = cfg.events if n_events is None else int(n_events)
     acc: dict[str, dict[str, list]] = {c: {} for c in controllers}
     for i0 in range(0, n_events, cfg.chunk_events):
         ev = S.generate(cfg, np.arange(i0, min(n_events, i0 + cfg.chunk_events)), fm)
-        for c, rec in evaluate_chunk(ev, cfg, controllers, fm).items():
+        for c, rec in evaluate_chunk(ev, cfg, controllers, fm, learned).items():
             for k, v in rec.items():
                 if k == "dv_rows":
                     if keep_dv:
@@ -302,7 +306,10 @@ def cli_options(ap: argparse.ArgumentParser) -> None:
                     "reports/operational of the project)")
     ap.add_argument("--events", type=int, default=None, help="events (default: "
                     "operational.events)")
-    ap.add_argument("--controllers", default=",".join(CLASSICAL), metavar="A,B")
+    ap.add_argument("--controllers", default=None, metavar="A,B", help="default: the "
+                    "classical ones and operational.learned.controllers")
+    ap.add_argument("--models", default=None, metavar="ppo=PATH,dqn=PATH", help="model zips "
+                    "of the learned controllers (default: models/operational/<c>/model.zip)")
 
 
 def cli_run(args: argparse.Namespace) -> int:
@@ -311,10 +318,24 @@ def cli_run(args: argparse.Namespace) -> int:
     from satavoid.operational.report import run_stage
 
     params = resolve_params(args.params)
-    names = tuple(x for x in args.controllers.split(",") if x)
-    unknown = [x for x in names if x not in CONTROLLERS]
+    learned = params.operational.learned.controllers
+    if args.controllers is None:
+        names = CLASSICAL + tuple(learned)
+    else:
+        names = tuple(x for x in args.controllers.split(",") if x)
+    valid = sorted(CONTROLLERS) + ["dqn", "ppo"]
+    unknown = [x for x in names if x not in valid]
     if unknown or not names:
         raise SystemExit(f"operational-eval: unknown controller(s) {unknown or names}; "
-                         f"valid: {sorted(CONTROLLERS)}")
-    run_stage(params, out_dir=args.out, n_events=args.events, controllers=names)
+                         f"valid: {valid}")
+    models = {}
+    for spec in (args.models or "").split(","):
+        if spec:
+            name, _, path = spec.partition("=")
+            if name not in ("ppo", "dqn") or not path:
+                raise SystemExit(f"operational-eval: --models takes ppo=PATH,dqn=PATH, got "
+                                 f"{spec!r}")
+            models[name] = path
+    run_stage(params, out_dir=args.out, n_events=args.events, controllers=names,
+              models=models)
     return 0

@@ -378,11 +378,35 @@ def write_outputs(out: Path, params, records, m: dict, info: dict, samples_ev) -
     write_event_cdms(cfg, samples_ev, out / "cdm", params.risk.cdm.originator)
 
 
+def learned_controllers(params, names: Sequence[str], models: dict | None = None) -> dict:
+    """{name: fn(ev) -> ECI burns} of the learned controllers among `names` (ppo, dqn):
+    each loads models[name] (default models/operational/<name>/model.zip) after its spec
+    check (`operational.train.check_spec`)."""
+    from satavoid.operational.train import ALGOS, load_policy, policy_burns
+
+    out = {}
+    for c in names:
+        if c not in ALGOS:
+            continue
+        path = Path((models or {}).get(c) or params.path(f"models/operational/{c}/model.zip"))
+        if not path.is_file():
+            raise FileNotFoundError(f"operational controller {c!r}: no model at {path}; train "
+                                    f"it with `dvc repro train_operational_{c}` (or drop it "
+                                    "from operational.learned.controllers)")
+        model = load_policy(path, params, c)
+        out[c] = (lambda m, a: (lambda ev: policy_burns(m, a, params, ev)))(model, c)
+    return out
+
+
 def run_stage(params, out_dir: str | Path | None = None, n_events: int | None = None,
-              controllers: Sequence[str] = CLASSICAL, progress: bool = True) -> dict:
+              controllers: Sequence[str] = CLASSICAL, progress: bool = True,
+              models: dict | None = None) -> dict:
     """Evaluate the operational profile (`params.operational`, n_events or its `events`)
-    and write the report into out_dir (default reports/operational). Returns metrics."""
+    and write the report into out_dir (default reports/operational). Returns metrics.
+    The learned controllers among `controllers` fly their saved models (`models`: name ->
+    model zip, default models/operational/<name>/model.zip)."""
     cfg = params.operational
+    learned = learned_controllers(params, controllers, models)
     n = cfg.events if n_events is None else int(n_events)
     if n < 1:
         raise ValueError(f"operational: the number of events must be >= 1, got {n}")
@@ -396,7 +420,8 @@ def run_stage(params, out_dir: str | Path | None = None, n_events: int | None = 
         bar = tqdm(total=n, desc="evaluate_operational", unit="ev")
     t0 = time.perf_counter()
     try:
-        records = evaluate(cfg, n, tuple(controllers), keep_dv=True, progress=bar)
+        records = evaluate(cfg, n, tuple(controllers), keep_dv=True, progress=bar,
+                           learned=learned)
     finally:
         if bar is not None:
             bar.close()

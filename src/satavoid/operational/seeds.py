@@ -1,0 +1,195 @@
+"""The operational learned controllers over several training seeds (`satavoid
+operational-seeds`, docs/operational.md "Learned controllers").
+
+Each (algorithm, seed) is trained by `operational.train.train` into
+<work>/models/<algo>-seed<s>/ (a finished run with the same params hash is kept: an
+interrupted study resumes), then every model, the rule, no-action and the oracle fly the
+same `operational.events` evaluation events (`operational.seed`) in one pass. Per model the
+operational metrics (`evaluate.metrics`) go to <work>/metrics.json; the summary, into
+<out> (default reports/operational/seeds/): summary.json, table.md, per algorithm and metric
+the mean, the worst seed, the IQM (rliable) with 95 % stratified-bootstrap intervals over
+the seeds, the rule's value, and per seed the issue-18 check: lower residual risk than the
+rule (mean pc_final and missed events) at no more delta-v, with fewer unnecessary
+manoeuvres.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from satavoid.fileio import atomic_write_json, atomic_write_text
+
+# (key, label, lower is better)
+METRICS = (
+    ("pc_final_mean", "mean pc_final", True),
+    ("missed_rate", "missed events (pc_final > 1e-4)", True),
+    ("unnecessary_rate", "unnecessary manoeuvres", True),
+    ("manoeuvre_rate", "manoeuvring events", True),
+    ("dv_cmps_mean", "delta-v (cm/s / event)", True),
+    ("dv_ratio_to_rule", "delta-v / rule", True),
+    ("dv_ratio_to_oracle", "delta-v / oracle", True),
+    ("collisions", "collisions", True),
+)
+BOOTSTRAP_REPS = 5000
+BOOTSTRAP_SEED = 20261220
+
+
+def flat_metrics(m: dict, rule: dict) -> dict:
+    """The study's numbers of one controller's `evaluate.metrics` entry."""
+    out = {"pc_final_mean": m["pc_final_mean"]["mean"],
+           "missed_rate": m["missed_events"]["rate"],
+           "unnecessary_rate": m["unnecessary_manoeuvres"]["rate"],
+           "manoeuvre_rate": m["manoeuvre_rate"]["rate"],
+           "dv_cmps_mean": m["dv_cmps"]["mean"],
+           "dv_ratio_to_oracle": (m.get("dv_ratio_to_oracle") or {}).get("ratio"),
+           "collisions": m["collisions"]["count"]}
+    out["dv_ratio_to_rule"] = out["dv_cmps_mean"] / max(rule["dv_cmps"]["mean"], 1e-300)
+    return out
+
+
+def beats_rule(x: dict, r: dict) -> dict:
+    """Issue 18's operational check of one model x against the rule r (flat metrics)."""
+    risk = (x["pc_final_mean"] < r["pc_final_mean"]) and (x["missed_rate"] <= r["missed_rate"])
+    same_risk = x["pc_final_mean"] <= r["pc_final_mean"] * 1.0001
+    fewer = x["unnecessary_rate"] < r["unnecessary_rate"]
+    no_more_dv = x["dv_cmps_mean"] <= r["dv_cmps_mean"]
+    half_dv = x["dv_cmps_mean"] <= 0.5 * r["dv_cmps_mean"]
+    ok = ((risk and no_more_dv) or (same_risk and half_dv)) and fewer
+    return {"lower_risk": bool(risk), "no_more_dv": bool(no_more_dv),
+            "half_dv_same_risk": bool(same_risk and half_dv),
+            "fewer_unnecessary": bool(fewer), "pass": bool(ok)}
+
+
+def _train_one(job: tuple) -> dict:
+    from satavoid.config import resolve_params
+    from satavoid.operational.train import train
+
+    params_path, algo, seed, out = job
+    params = resolve_params(params_path)
+    done = Path(out) / "train.json"
+    if done.is_file():
+        rec = json.loads(done.read_text())
+        if rec.get("params_hash") == params.hash() and rec.get("seed") == seed:
+            return {**rec, "skipped": True}
+    return train(params, algo, out, seed=seed, log_mlflow=False, progress=False)
+
+
+def summarize(per: dict, rule: dict, algos, seeds) -> dict:
+    from satavoid.sweep.stats import bootstrap_ci, iqm
+
+    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    out = {"rule_based": rule, "algorithms": {}}
+    for a in algos:
+        rows = {s: per[f"{a}-seed{s}"] for s in seeds}
+        stats = {}
+        for key, _, lower in METRICS:
+            x = np.array([rows[s][key] for s in seeds], float)
+            worst_i = int(np.argmax(x) if lower else np.argmin(x))
+            mlo, mhi = bootstrap_ci(x, "mean", BOOTSTRAP_REPS, rng)
+            ilo, ihi = bootstrap_ci(x, "iqm", BOOTSTRAP_REPS, rng)
+            stats[key] = {"mean": float(x.mean()), "mean_ci95": [mlo, mhi],
+                          "iqm": iqm(x), "iqm_ci95": [ilo, ihi], "worst": float(x[worst_i]),
+                          "worst_seed": int(seeds[worst_i]), "rule": rule.get(key)}
+        checks = {str(s): beats_rule(rows[s], rule) for s in seeds}
+        out["algorithms"][a] = {"seeds": {str(s): rows[s] for s in seeds}, "stats": stats,
+                                "checks": checks,
+                                "pass_all_seeds": all(c["pass"] for c in checks.values())}
+    return out
+
+
+def _g(v, f="{:.3g}"):
+    return "-" if v is None else f.format(v)
+
+
+def markdown(summary: dict, info: dict) -> str:
+    lines = [f"# Learned operational controllers over {len(info['seeds'])} training seeds",
+             "", f"{info['events']:,} evaluation events (operational.seed {info['seed']}), "
+             f"seeds {', '.join(map(str, info['seeds']))}. Intervals: 95 % bootstrap over the "
+             "seeds (mean, IQM).", ""]
+    for a, d in summary["algorithms"].items():
+        lines += [f"## {a}", "", "| metric | rule | mean [95 % CI] | IQM [95 % CI] | worst "
+                  "(seed) |", "| --- | --- | --- | --- | --- |"]
+        for key, label, _ in METRICS:
+            s = d["stats"][key]
+            lines.append(f"| {label} | {_g(s['rule'])} | {_g(s['mean'])} [{_g(s['mean_ci95'][0])}"
+                         f", {_g(s['mean_ci95'][1])}] | {_g(s['iqm'])} [{_g(s['iqm_ci95'][0])}, "
+                         f"{_g(s['iqm_ci95'][1])}] | {_g(s['worst'])} ({s['worst_seed']}) |")
+        lines += ["", "| seed | mean pc_final | missed | unnecessary | delta-v / rule | lower "
+                  "risk | no more delta-v | fewer unnecessary | pass |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for s, x in d["seeds"].items():
+            c = d["checks"][s]
+            lines.append(f"| {s} | {_g(x['pc_final_mean'])} | {100 * x['missed_rate']:.2f} % | "
+                         f"{100 * x['unnecessary_rate']:.2f} % | {x['dv_ratio_to_rule']:.3f} | "
+                         f"{c['lower_risk']} | {c['no_more_dv']} | {c['fewer_unnecessary']} | "
+                         f"**{c['pass']}** |")
+        lines += ["", f"All seeds pass: **{d['pass_all_seeds']}**", ""]
+    return "\n".join(lines) + "\n"
+
+
+def run(params, params_path, seeds, algos, events=None, work=None, out=None, jobs=1,
+        progress=True) -> dict:
+    from satavoid.operational import evaluate as E
+    from satavoid.operational.train import load_policy, policy_burns
+
+    cfg = params.operational
+    n = cfg.events if events is None else int(events)
+    work = Path(work) if work else params.path(".cache/operational-seeds")
+    out = Path(out) if out else params.path("reports/operational/seeds")
+    jobs_list = [(params_path, a, int(s), str(work / "models" / f"{a}-seed{s}"))
+                 for a in algos for s in seeds]
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as ex:
+            trained = list(ex.map(_train_one, jobs_list))
+    else:
+        trained = [_train_one(j) for j in jobs_list]
+    learned = {}
+    for (_, a, s, path), rec in zip(jobs_list, trained):
+        print(json.dumps({"trained": f"{a}-seed{s}", **rec}))
+        m = load_policy(Path(path) / "model.zip", params, a)
+        learned[f"{a}-seed{s}"] = (lambda mm, aa: (lambda ev: policy_burns(mm, aa, params,
+                                                                            ev)))(m, a)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, desc="operational-seeds eval", unit="ev")
+    try:
+        names = ("no_action", "rule_based", "optimal", *learned)
+        rec = E.evaluate(cfg, n, names, progress=bar, learned=learned)
+    finally:
+        if bar is not None:
+            bar.close()
+    m = E.metrics(rec, cfg, cfg.seed)
+    atomic_write_json(work / "metrics.json", m)
+    rule = flat_metrics(m["rule_based"], m["rule_based"])
+    per = {k: flat_metrics(m[k], m["rule_based"]) for k in learned}
+    summary = summarize(per, rule, algos, [int(s) for s in seeds])
+    info = {"events": n, "seed": cfg.seed, "seeds": [int(s) for s in seeds],
+            "algorithms": list(algos), "params_hash": params.hash(),
+            "timesteps": {a: getattr(cfg.learned, a).total_timesteps for a in algos}}
+    atomic_write_json(out / "summary.json", {"info": info, **summary})
+    atomic_write_text(out / "table.md", markdown(summary, info))
+    print(markdown(summary, info))
+    return summary
+
+
+def cli_run(args: argparse.Namespace) -> int:
+    from satavoid.config import resolve_params
+
+    params = resolve_params(args.params)
+    seeds = ([int(x) for x in args.seeds.split(",") if x] if args.seeds
+             else list(params.operational.learned.seeds))
+    algos = [x for x in args.algos.split(",") if x]
+    bad = [a for a in algos if a not in ("ppo", "dqn")]
+    if bad or not algos or not seeds:
+        raise SystemExit(f"operational-seeds: --algos takes ppo,dqn (got {args.algos!r}) and "
+                         "at least one seed")
+    run(params, args.params, seeds, algos, args.events, args.work, args.out, args.jobs)
+    return 0

@@ -1,0 +1,240 @@
+"""Training of the operational profile's learned controllers (docs/operational.md,
+"Learned controllers"): SB3 PPO or DQN on `decision.DecisionVecEnv`, one file per run.
+
+`train(params, algo, out_dir)` writes, into a temporary folder swapped in whole:
+- model.zip: the SB3 zip plus `satavoid.json` (`SPEC_FILE`): the algorithm, the params hash,
+  the observation features and every params key that shapes what the policy sees or what
+  its output does (`SPEC_KEYS`); `load_policy` checks them against the params in use and
+  raises `ModelSpecError` naming each key that differs;
+- progress.csv: timesteps, mean episode return and length per logging interval;
+- train.json: steps, wall time, seed, the event stream, the params hash.
+An MLflow run (stage `train_operational_<algo>`) logs the progress and the model.
+
+The hyperparameters are `operational.learned.<algo>`; the event stream is
+`operational.env.seed` (the evaluation uses `operational.seed`), drawn with
+`operational.learned.train_nominal_miss_sigma_max` (`training_params`), the model seed
+`operational.learned.<algo>.seed` (or `seed=`, the seed study's override).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from satavoid.controllers.model_spec import ModelSpecError, with_spec
+from satavoid.fileio import atomic_write_json, replace_path, write_csv
+from satavoid.operational.decision import DecisionVecEnv, decode
+from satavoid.operational.env import FEATURES
+
+ALGOS = ("ppo", "dqn")
+SPEC_FILE = "satavoid.json"
+SPEC_VERSION = 1
+# params keys whose value changes what the policy observes or what its output does
+SPEC_KEYS = (
+    "operational.env.dv_max_mps", "operational.env.fuel_budget_kg",
+    "operational.warning_h", "operational.cdm_interval_h", "operational.box_half_width_deg",
+    "operational.hbr_m", "operational.n_threats", "operational.solver_directions",
+    "operational.learned.target_log10", "operational.learned.targets_log10",
+    "operational.learned.ppo.action",
+)
+
+
+def kind(params, algo: str) -> str:
+    """The decision head of `algo` (decision.KINDS): DQN's is discrete, PPO's
+    operational.learned.ppo.action."""
+    return params.operational.learned.ppo.action if algo == "ppo" else "discrete"
+
+
+def training_params(params):
+    """The params the training env draws its events with: operational.nominal_miss_sigma_max
+    replaced by operational.learned.train_nominal_miss_sigma_max (when set)."""
+    x = params.operational.learned.train_nominal_miss_sigma_max
+    if x is None:
+        return params
+    op = params.operational.model_copy(update={"nominal_miss_sigma_max": float(x)})
+    return params.model_copy(update={"operational": op})
+
+
+def _check_algo(algo: str) -> None:
+    if algo not in ALGOS:
+        raise ValueError(f"operational learned controller must be one of {ALGOS}, got {algo!r}")
+
+
+def model_spec(params, algo: str) -> dict[str, Any]:
+    flat = params.flat()
+    return {"spec_version": SPEC_VERSION, "algo": f"operational_{algo}",
+            "params_hash": params.hash(), "features": [f[0] for f in FEATURES],
+            "keys": {k: flat[k] for k in SPEC_KEYS}}
+
+
+def check_spec(path: str | Path, params, algo: str) -> dict[str, Any]:
+    """The model's recorded spec; ModelSpecError naming every key that differs from the
+    params in use (or a wrong algorithm, or no spec)."""
+    import zipfile
+
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            if SPEC_FILE not in zf.namelist():
+                raise ModelSpecError(f"{path} carries no {SPEC_FILE}: it was not written by "
+                                     f"`satavoid operational-train {algo}`")
+            spec = json.loads(zf.read(SPEC_FILE))
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise ModelSpecError(f"{path} is not a readable SB3 model zip ({exc})") from None
+    if spec.get("algo") != f"operational_{algo}":
+        raise ModelSpecError(f"{path} is a {spec.get('algo')!r} model, not operational_{algo}")
+    want = model_spec(params, algo)
+    diffs = [f"{k}: model trained with {spec['keys'].get(k)!r}, params have {v!r}"
+             for k, v in want["keys"].items() if spec["keys"].get(k) != v]
+    if spec.get("features") != want["features"]:
+        diffs.append("observation features: the model's differ from this code's "
+                     "(satavoid.operational.env.FEATURES)")
+    if diffs:
+        raise ModelSpecError(f"{path} was trained with other observation/action settings "
+                             "than the params in use:\n  " + "\n  ".join(diffs))
+    return spec
+
+
+def load_policy(path: str | Path, params, algo: str):
+    """The SB3 model at `path`, after `check_spec`."""
+    from stable_baselines3 import DQN, PPO
+
+    _check_algo(algo)
+    check_spec(path, params, algo)
+    return {"ppo": PPO, "dqn": DQN}[algo].load(str(path), device="cpu")
+
+
+def policy_burns(model, algo: str, params, ev, fm=None) -> np.ndarray:
+    """ECI burns (N, K, 3) of the saved policy flying the events `ev` (one
+    `scenario.generate` block) deterministically in the decision env's core."""
+    from satavoid.operational.decision import least_burn_rtn
+    from satavoid.operational.env import OperationalCore
+
+    core = OperationalCore(params, ev.n)
+    core.load(np.arange(ev.n), [(ev, i) for i in range(ev.n)])
+    for _ in range(core.K):
+        a, _ = model.predict(core.observe(), deterministic=True)
+        fire, lt = decode(a, kind(params, algo), params.operational.learned)
+        core.step_burn(least_burn_rtn(core, fire, lt))
+    return core.burns.copy()
+
+
+def make_model(params, algo: str, env, seed: int):
+    from stable_baselines3 import DQN, PPO
+
+    c = getattr(params.operational.learned, algo)
+    arch = list(c.net_arch)
+    if algo == "ppo":
+        return PPO("MlpPolicy", env, learning_rate=c.learning_rate,
+                   n_steps=c.rollout_episodes * env.core.K, batch_size=c.batch_size,
+                   n_epochs=c.n_epochs, gamma=c.gamma, gae_lambda=c.gae_lambda,
+                   clip_range=c.clip_range, ent_coef=c.ent_coef, vf_coef=c.vf_coef,
+                   max_grad_norm=c.max_grad_norm,
+                   policy_kwargs={"net_arch": {"pi": arch, "vf": arch}}, seed=seed,
+                   device="cpu", verbose=0)
+    return DQN("MlpPolicy", env, learning_rate=c.learning_rate, buffer_size=c.buffer_size,
+               learning_starts=c.learning_starts, batch_size=c.batch_size, gamma=c.gamma,
+               train_freq=c.train_freq, gradient_steps=c.gradient_steps,
+               target_update_interval=c.target_update_interval,
+               exploration_fraction=c.exploration_fraction,
+               exploration_final_eps=c.exploration_final_eps, max_grad_norm=c.max_grad_norm,
+               policy_kwargs={"net_arch": arch}, seed=seed, device="cpu", verbose=0)
+
+
+def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
+          log_mlflow: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Train `algo` on the operational decision env; outputs as the module docstring says."""
+    import io
+
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from satavoid.determinism import deterministic_torch
+    from satavoid.fileio import atomic_write_bytes
+
+    _check_algo(algo)
+    c = getattr(params.operational.learned, algo)
+    seed = int(c.seed if seed is None else seed)
+    deterministic_torch(params.training.torch_threads)
+    env = DecisionVecEnv(training_params(params), c.n_envs, kind(params, algo))
+    env.seed(params.operational.env.seed)
+    model = make_model(params, algo, env, seed)
+    rows: list[dict] = []
+
+    class Progress(BaseCallback):
+        def __init__(self, bar):
+            super().__init__()
+            self.bar, self.ret, self.last = bar, [], 0
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                if "episode" in info:
+                    self.ret.append(info["episode"]["r"])
+            n = self.num_timesteps
+            if self.bar is not None:
+                self.bar.update(n - self.bar.n)
+            if n - self.last >= c.log_every_steps and self.ret:
+                rows.append({"timesteps": n, "ep_rew_mean": float(np.mean(self.ret)),
+                             "episodes": len(self.ret)})
+                self.ret, self.last = [], n
+                if log_mlflow:
+                    import mlflow
+
+                    mlflow.log_metric("ep_rew_mean", rows[-1]["ep_rew_mean"], step=n)
+            return True
+
+    out = Path(out_dir)
+    tmp = out.with_name(f".{out.name}.tmp")
+    from satavoid.fileio import remove_path
+
+    remove_path(tmp)
+    tmp.mkdir(parents=True)
+    t0 = time.perf_counter()
+
+    def run() -> None:
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=c.total_timesteps, desc=f"operational {algo} seed {seed}",
+                       unit="step", mininterval=2.0)
+        try:
+            model.learn(c.total_timesteps, callback=Progress(bar))
+        finally:
+            if bar is not None:
+                bar.close()
+
+    import contextlib
+
+    if log_mlflow:
+        import mlflow
+
+        from satavoid.tracking import start_run
+
+        ctx = start_run(params, f"train_operational_{algo}")
+    else:
+        ctx = contextlib.nullcontext()
+    with ctx:
+        run()
+        wall = time.perf_counter() - t0
+        buf = io.BytesIO()
+        model.save(buf)
+        atomic_write_bytes(tmp / "model.zip", with_spec(buf.getvalue(),
+                                                        model_spec(params, algo)))
+        write_csv(tmp / "progress.csv", ("timesteps", "ep_rew_mean", "episodes"), rows)
+        info = {"algo": algo, "seed": seed, "timesteps": int(model.num_timesteps),
+                "event_stream": int(params.operational.env.seed),
+                "train_nominal_miss_sigma_max":
+                    training_params(params).operational.nominal_miss_sigma_max,
+                "params_hash": params.hash(), "n_envs": c.n_envs}
+        atomic_write_json(tmp / "train.json", info)  # no wall time: reproducible bytes
+        replace_path(tmp, out)
+        if log_mlflow:
+            mlflow.log_params({"operational_seed": seed})
+            mlflow.log_metric("train_wall_s", wall)
+            mlflow.log_artifact(str(out / "model.zip"), artifact_path=f"operational_{algo}")
+    info["wall_s"] = round(wall, 1)
+    return info
