@@ -372,11 +372,11 @@ def _operational_seeds_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--work", default=None, help="models and per-seed metrics (default: "
                     ".cache/operational-seeds)")
     ap.add_argument("--out", default=None, help="summary folder (default: "
-                    "reports/operational/seeds)")
+                    "reports/operational-seeds)")
     ap.add_argument("--jobs", type=int, default=1, help="trainings run at once")
 
 
 register(Subcommand("operational-seeds", "the learned operational controllers over several "
                     "training seeds against the rule: mean, worst seed, IQM with bootstrap "
-                    "intervals -> reports/operational/seeds", _operational_seeds_options,
+                    "intervals -> reports/operational-seeds", _operational_seeds_options,
                     "satavoid.operational.seeds:cli_run"))

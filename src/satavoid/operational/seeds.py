@@ -6,7 +6,7 @@ Each (algorithm, seed) is trained by `operational.train.train` into
 interrupted study resumes), then every model, the rule, no-action and the oracle fly the
 same `operational.events` evaluation events (`operational.seed`) in one pass. Per model the
 operational metrics (`evaluate.metrics`) go to <work>/metrics.json; the summary, into
-<out> (default reports/operational/seeds/): summary.json, table.md, per algorithm and metric
+<out> (default reports/operational-seeds/): summary.json, table.md, per algorithm and metric
 the mean, the worst seed, the IQM (rliable) with 95 % stratified-bootstrap intervals over
 the seeds, the rule's value, and per seed the issue-18 check: lower residual risk than the
 rule (mean pc_final and missed events) at no more delta-v, with fewer unnecessary
@@ -141,7 +141,7 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
     cfg = params.operational
     n = cfg.events if events is None else int(events)
     work = Path(work) if work else params.path(".cache/operational-seeds")
-    out = Path(out) if out else params.path("reports/operational/seeds")
+    out = Path(out) if out else params.path("reports/operational-seeds")
     jobs_list = [(params_path, a, int(s), str(work / "models" / f"{a}-seed{s}"))
                  for a in algos for s in seeds]
     if jobs > 1:

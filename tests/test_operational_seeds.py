@@ -1,0 +1,65 @@
+"""The operational seed study's check and statistics (satavoid.operational.seeds), on
+hand-made metrics whose answers are known."""
+
+import numpy as np
+import pytest
+
+from satavoid.operational import seeds as SD
+
+RULE = {"pc_final_mean": 1e-5, "missed_rate": 0.0025, "unnecessary_rate": 0.0083,
+        "manoeuvre_rate": 0.02, "dv_cmps_mean": 5e-4, "dv_ratio_to_rule": 1.0,
+        "dv_ratio_to_oracle": 6.8, "collisions": 0}
+
+
+def row(**kw):
+    return {**RULE, **kw}
+
+
+def test_lower_risk_at_no_more_delta_v_with_fewer_unnecessary_passes():
+    c = SD.beats_rule(row(pc_final_mean=5e-6, missed_rate=0.001, unnecessary_rate=0.005), RULE)
+    assert c["pass"] and c["lower_risk"] and c["no_more_dv"] and c["fewer_unnecessary"]
+
+
+@pytest.mark.parametrize("bad", [
+    {"pc_final_mean": 2e-5},  # higher mean risk
+    {"missed_rate": 0.003},  # more missed events though the mean is lower
+    {"dv_cmps_mean": 5.2e-4},  # more delta-v
+    {"unnecessary_rate": 0.0083},  # not fewer unnecessary manoeuvres
+])
+def test_each_condition_can_fail_the_check(bad):
+    good = {"pc_final_mean": 5e-6, "missed_rate": 0.001, "unnecessary_rate": 0.005}
+    assert not SD.beats_rule(row(**{**good, **bad}), RULE)["pass"]
+
+
+def test_same_risk_at_half_the_delta_v_passes():
+    c = SD.beats_rule(row(dv_cmps_mean=2.5e-4, unnecessary_rate=0.005), RULE)
+    assert c["half_dv_same_risk"] and c["pass"] and not c["lower_risk"]
+    assert not SD.beats_rule(row(dv_cmps_mean=2.6e-4, unnecessary_rate=0.005), RULE)["pass"]
+
+
+def test_flat_metrics_reads_the_evaluation_entry():
+    m = {"pc_final_mean": {"mean": 3e-5}, "missed_events": {"rate": 0.001},
+         "unnecessary_manoeuvres": {"rate": 0.01}, "manoeuvre_rate": {"rate": 0.02},
+         "dv_cmps": {"mean": 1e-3}, "dv_ratio_to_oracle": {"ratio": 9.0},
+         "collisions": {"count": 2}}
+    rule = {**m, "dv_cmps": {"mean": 5e-4}}
+    f = SD.flat_metrics(m, rule)
+    assert f["dv_ratio_to_rule"] == pytest.approx(2.0) and f["collisions"] == 2
+    assert f["pc_final_mean"] == 3e-5 and f["dv_ratio_to_oracle"] == 9.0
+
+
+def test_summary_mean_worst_seed_and_markdown():
+    pytest.importorskip("rliable")
+    pcs = {1: 1e-6, 2: 4e-4, 3: 2e-6}
+    per = {f"dqn-seed{s}": row(pc_final_mean=p, unnecessary_rate=0.005) for s, p in pcs.items()}
+    out = SD.summarize(per, RULE, ["dqn"], [1, 2, 3])
+    st = out["algorithms"]["dqn"]["stats"]["pc_final_mean"]
+    assert st["mean"] == pytest.approx(np.mean(list(pcs.values())))
+    assert st["worst"] == 4e-4 and st["worst_seed"] == 2  # lower is better: the largest
+    lo, hi = st["mean_ci95"]
+    assert min(pcs.values()) <= lo <= st["mean"] <= hi <= max(pcs.values())
+    checks = out["algorithms"]["dqn"]["checks"]
+    assert checks["1"]["pass"] and not checks["2"]["pass"]
+    assert out["algorithms"]["dqn"]["pass_all_seeds"] is False
+    md = SD.markdown(out, {"events": 100, "seed": 4004, "seeds": [1, 2, 3]})
+    assert "| 2 | 0.0004 |" in md and "All seeds pass: **False**" in md
