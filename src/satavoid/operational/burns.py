@@ -24,14 +24,17 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit, prange
 
 from satavoid.operational.scenario import combined_pc
+from satavoid.risk.covariance import CovarianceError
 from satavoid.risk.frame import encounter_frame
-from satavoid.risk.pc import pc_foster
+from satavoid.risk.pc import DEFAULT_RTOL, OK, foster_point, pc_foster, raise_status
 
 BISECTION_STEPS = 40  # on a bracket [l, 2 l]: relative precision 2^-40
 GOLDEN_STEPS = 24  # on 2 grid cells: angle precision 4 pi / n_dir * 0.618^24
 MAX_DOUBLINGS = 80
+NO_EXIT = -1  # status of a ray that never left the set Pc > target
 
 
 class Burn(NamedTuple):
@@ -45,40 +48,87 @@ def _plane(r_rel, v_rel):
     return e[:, :2], np.einsum("bij,bj->bi", e[:, :2], r_rel)
 
 
+@njit(cache=True)
+def _exit_row(mu0, u, e2, v, cov, hbr, target, scale, rtol):
+    """(l, status) of one ray mu0 + l u (2,) leaving the set Pc > target: doubling from
+    scale, then BISECTION_STEPS bisections, l on the feasible side; status the first
+    non-OK `foster_point` status (or NO_EXIT). mu is mapped to the 3-D miss r = mu e2 (the
+    in-plane axes) as `pc_foster` would see it."""
+    basis = np.empty((3, 3))
+    prob = np.empty(4)
+    r = np.empty(3)
+    status = OK
+
+    def above(length, status):
+        m0 = mu0[0] + length * u[0]
+        m1 = mu0[1] + length * u[1]
+        for j in range(3):
+            r[j] = m0 * e2[0, j] + m1 * e2[1, j]
+        p, st = foster_point(r, v, cov, hbr, rtol, False, basis, prob)
+        return p > target, (st if status == OK else status)
+
+    hi = scale
+    lo = 0.0
+    found = False
+    for _ in range(MAX_DOUBLINGS):
+        bad, status = above(hi, status)
+        if not bad:
+            found = True
+            break
+        lo = hi
+        hi = 2.0 * hi
+    if not found and status == OK:
+        status = NO_EXIT
+    for _ in range(BISECTION_STEPS):
+        mid = 0.5 * (lo + hi)
+        bad, status = above(mid, status)
+        if bad:
+            lo = mid
+        else:
+            hi = mid
+    return hi, status
+
+
+@njit(cache=True, parallel=True)
+def _exit_kernel(mu0, u, e2, v, cov, hbr, target, scale, rtol, out, status):
+    """`_exit_row` of every row k (rows in parallel: each is independent, so the result
+    does not depend on the thread count)."""
+    for k in prange(mu0.shape[0]):
+        out[k], status[k] = _exit_row(mu0[k], u[k], e2[k], v[k], cov[k], hbr, target[k],
+                                      scale[k], rtol)
+
+
 class _PcExit:
-    """Ray exit of the set Pc > target (bisection on pc_foster)."""
+    """Ray exit of the set Pc > target (bisection on the Pc of `pc_foster`, one numba
+    kernel call per batch of rays)."""
 
     def __init__(self, e2, mu0, v_rel, cov, hbr, target):
-        self.e2, self.mu0, self.v, self.c, self.hbr = e2, mu0, v_rel, cov, hbr
-        self.t = np.broadcast_to(np.asarray(target, float), (len(mu0),))  # per row
+        self.e2 = np.ascontiguousarray(e2, dtype=float)
+        self.mu0 = np.ascontiguousarray(mu0, dtype=float)
+        self.v = np.ascontiguousarray(v_rel, dtype=float)
+        self.c = np.ascontiguousarray(cov, dtype=float)
+        self.hbr = float(hbr)
+        self.t = np.ascontiguousarray(
+            np.broadcast_to(np.asarray(target, float), (len(mu0),)))  # per row
         s = np.linalg.eigvalsh(e2 @ cov @ np.swapaxes(e2, -1, -2))
         self.scale = np.sqrt(s[:, -1]) + hbr  # a first bracket length
-
-    def pc(self, rows, mu):
-        r = np.einsum("bi,bij->bj", mu, self.e2[rows])
-        return pc_foster(r, self.v[rows], self.c[rows], self.hbr)
+        if not (np.isfinite(self.c).all() and np.isfinite(self.mu0).all()
+                and np.isfinite(self.v).all()):
+            raise CovarianceError("min-norm burn: NaN or inf in the CDM's miss, relative "
+                                  "velocity or combined covariance")
 
     def __call__(self, rows, u):
         """l (n,) with Pc(mu0 + l u) = target (Pc <= target at the returned l)."""
-        mu0 = self.mu0[rows]
-        hi = self.scale[rows].copy()
-        lo = np.zeros_like(hi)
-        for _ in range(MAX_DOUBLINGS):
-            p = self.pc(rows, mu0 + hi[:, None] * u)
-            bad = p > self.t[rows]
-            if not bad.any():
-                break
-            lo = np.where(bad, hi, lo)
-            hi = np.where(bad, 2.0 * hi, hi)
-        else:
+        rows = np.asarray(rows)
+        out = np.empty(len(rows))
+        status = np.empty(len(rows), dtype=np.int64)
+        _exit_kernel(self.mu0[rows], np.ascontiguousarray(u, dtype=float), self.e2[rows],
+                     self.v[rows], self.c[rows], self.hbr, self.t[rows], self.scale[rows],
+                     DEFAULT_RTOL, out, status)
+        if (status == NO_EXIT).any():
             raise RuntimeError("min-norm burn: no feasible point found along a ray")
-        for _ in range(BISECTION_STEPS):
-            mid = 0.5 * (lo + hi)
-            p = self.pc(rows, mu0 + mid[:, None] * u)
-            bad = p > self.t[rows]
-            lo = np.where(bad, mid, lo)
-            hi = np.where(bad, hi, mid)
-        return hi
+        raise_status(status, "min-norm burn (pc_foster)")
+        return out
 
 
 class _MissExit:

@@ -66,6 +66,15 @@ def beats_rule(x: dict, r: dict) -> dict:
             "fewer_unnecessary": bool(fewer), "pass": bool(ok)}
 
 
+def _one_numba_thread() -> None:
+    """Worker initializer: one numba thread per training process (the burn solver's
+    parallel kernel would otherwise start a thread per core in each of the `jobs`
+    processes; the results do not depend on the thread count)."""
+    import numba
+
+    numba.set_num_threads(1)
+
+
 def _train_one(job: tuple) -> dict:
     from satavoid.config import resolve_params
     from satavoid.operational.train import train
@@ -145,7 +154,8 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
     jobs_list = [(params_path, a, int(s), str(work / "models" / f"{a}-seed{s}"))
                  for a in algos for s in seeds]
     if jobs > 1:
-        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as ex:
+        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn"),
+                                 initializer=_one_numba_thread) as ex:
             trained = list(ex.map(_train_one, jobs_list))
     else:
         trained = [_train_one(j) for j in jobs_list]

@@ -303,18 +303,24 @@ def _plane_problem(r, v, C, basis, out, miss_norm):
 
 
 @njit(cache=True)
+def foster_point(r, v, C, hbr, rtol, miss_norm, basis, prob):
+    """(Pc, status) of one encounter (r, v (3,), C (3, 3) position covariance, hbr, the
+    checks of `pc_foster` on C and v, not on finiteness); basis (3, 3) and prob (4,) are
+    scratch. The kernel of `pc_foster`, callable from other numba kernels (the ray exits
+    of `satavoid.operational.burns`)."""
+    st = _plane_problem(r, v, C, basis, prob, miss_norm)
+    if st != OK:
+        return np.nan, st
+    val, conv = _disc_integral(hbr, prob[0], prob[1], prob[2], prob[3], rtol)
+    return min(max(val, 0.0), 1.0), (OK if conv else NOT_CONVERGED)
+
+
+@njit(cache=True)
 def _foster_kernel(r, v, C, hbr, rtol, miss_norm, pc, status):
     basis = np.empty((3, 3))
     prob = np.empty(4)
     for k in range(r.shape[0]):
-        st = _plane_problem(r[k], v[k], C[k], basis, prob, miss_norm)
-        if st != OK:
-            status[k] = st
-            pc[k] = np.nan
-            continue
-        val, conv = _disc_integral(hbr[k], prob[0], prob[1], prob[2], prob[3], rtol)
-        pc[k] = min(max(val, 0.0), 1.0)
-        status[k] = OK if conv else NOT_CONVERGED
+        pc[k], status[k] = foster_point(r[k], v[k], C[k], hbr[k], rtol, miss_norm, basis, prob)
 
 
 @njit(cache=True)
@@ -408,7 +414,7 @@ def _miss_flag(miss: str) -> bool:
     return miss == "norm"
 
 
-def _raise_status(status: np.ndarray, what: str = "2-D Pc") -> None:
+def raise_status(status: np.ndarray, what: str = "2-D Pc") -> None:
     if (status == OK).all():
         return
     rows = lambda code: np.flatnonzero(status == code)[:5].tolist()  # noqa: E731
@@ -464,7 +470,7 @@ def pc_foster(
     pc = np.empty(len(b.r))
     status = np.empty(len(b.r), dtype=np.int64)
     _foster_kernel(b.r, b.v, b.cov, b.hbr, float(rtol), _miss_flag(miss), pc, status)
-    _raise_status(status, "pc_foster")
+    raise_status(status, "pc_foster")
     return float(pc[0]) if b.single else pc
 
 
@@ -479,7 +485,7 @@ def pc_square(
     pc = np.empty(len(b.r))
     status = np.empty(len(b.r), dtype=np.int64)
     _square_kernel(b.r, b.v, b.cov, np.ascontiguousarray(half), _miss_flag(miss), pc, status)
-    _raise_status(status, "pc_square")
+    raise_status(status, "pc_square")
     return float(pc[0]) if b.single else pc
 
 
@@ -491,7 +497,7 @@ def encounter_plane(r_rel_m, v_rel_mps, cov_rel_m2, miss: str = "projected"):
     out = np.empty((len(b.r), 4))
     status = np.empty(len(b.r), dtype=np.int64)
     _principal_kernel(b.r, b.v, b.cov, _miss_flag(miss), out, status)
-    _raise_status(status, "encounter_plane")
+    raise_status(status, "encounter_plane")
     return out[0] if b.single else out
 
 
