@@ -157,6 +157,15 @@ def test_usable_sqlite_store_passes(tmp_path):
     assert check_tracking(make_params({"tracking": {"tracking_uri": uri}})) == uri
 
 
+def test_new_sqlite_store_is_given_time_to_create_its_schema(tmp_path):
+    """Creating a store (MLflow's schema migrations) takes seconds, more on a loaded machine:
+    a new sqlite file gets NEW_SQLITE_STORE_S whatever timeout_s says (without it, 0.5 s)."""
+    uri = f"sqlite:///{tmp_path}/fresh.db"
+    params = make_params({"tracking": {"tracking_uri": uri, "timeout_s": 0.01}})
+    assert check_tracking(params) == uri
+    assert (tmp_path / "fresh.db").is_file()
+
+
 class _Boom(BaseCallback):
     def __init__(self, at: int):
         super().__init__()

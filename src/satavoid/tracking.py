@@ -61,14 +61,21 @@ def _where(params: Params) -> str:
     return "the default (tracking.tracking_uri is null)"
 
 
+def _sqlite_path(uri: str) -> Path | None:
+    """The database file of a sqlite:/// URI (None: in memory or no path)."""
+    path = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else None
+    if not path or path == ":memory:":
+        return None
+    return Path("/" + path.lstrip("/")) if uri.startswith("sqlite:////") else Path(path)
+
+
 def _local_store_problem(uri: str) -> str | None:
     """For a sqlite or file store: why it cannot be written, or None."""
     parsed = urllib.parse.urlparse(uri)
     if parsed.scheme == "sqlite":
-        path = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else None
-        if not path or path == ":memory:":
+        db = _sqlite_path(uri)
+        if db is None:
             return None
-        db = Path("/" + path.lstrip("/")) if uri.startswith("sqlite:////") else Path(path)
         target = db if db.exists() else db.parent
     elif parsed.scheme in ("", "file"):
         target = Path(parsed.path if parsed.scheme == "file" else uri)
@@ -99,12 +106,12 @@ def _local_store_problem(uri: str) -> str | None:
 
 def _probe(uri: str, timeout_s: float) -> str | None:
     """Ask the store for one experiment in a worker thread; why it failed, or None."""
+    from mlflow import MlflowClient  # imported untimed: loading the package is no answer
+
     result: dict[str, Any] = {}
 
     def work() -> None:
         try:
-            from mlflow import MlflowClient
-
             MlflowClient(tracking_uri=uri).search_experiments(max_results=1)
             result["ok"] = True
         except Exception as exc:  # noqa: BLE001 (reported to the user)
@@ -138,9 +145,15 @@ def configure_client(params: Params) -> None:
     os.environ["MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR"] = "1"
 
 
+# a local sqlite store that does not exist yet: MLflow creates its schema (some 40
+# migrations) on first use, which takes longer than an answer on a loaded machine
+NEW_SQLITE_STORE_S = 60.0
+
+
 def check_tracking(params: Params) -> str:
     """Check that the tracking store answers and can be written, within
-    tracking.timeout_s; raise TrackingError naming the URI and where it came from.
+    tracking.timeout_s (a new local sqlite store: at least NEW_SQLITE_STORE_S, its schema is
+    created on first use); raise TrackingError naming the URI and where it came from.
     Returns the URI. Call it before a stage changes any output."""
     uri = tracking_uri(params)
     t = params.tracking.timeout_s
@@ -151,7 +164,11 @@ def check_tracking(params: Params) -> str:
     if problem is None and scheme in ("http", "https"):
         problem = _http_problem(uri, t)
     if problem is None:
-        problem = _probe(uri, max(0.5, t - (time.monotonic() - t0)))
+        wait = max(0.5, t - (time.monotonic() - t0))
+        db = _sqlite_path(uri) if scheme == "sqlite" else None
+        if db is not None and not db.is_file():
+            wait = max(wait, NEW_SQLITE_STORE_S)  # its first use creates the schema
+        problem = _probe(uri, wait)
     if problem is not None:
         raise TrackingError(
             f"MLflow tracking store {uri} (from {_where(params)}) is not usable: {problem}. "
