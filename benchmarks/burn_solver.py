@@ -38,11 +38,12 @@ ROOT = Path(__file__).resolve().parents[1]
 def reference_module():
     src = subprocess.run(["git", "show", f"{REFERENCE_COMMIT}:src/satavoid/operational/burns.py"],
                          cwd=ROOT, capture_output=True, text=True, check=True).stdout
-    path = Path(tempfile.mkdtemp()) / "burns_reference.py"
-    path.write_text(src)
-    spec = importlib.util.spec_from_file_location("burns_reference", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "burns_reference.py"
+        path.write_text(src)
+        spec = importlib.util.spec_from_file_location("burns_reference", path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
     return mod
 
 

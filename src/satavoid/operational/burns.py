@@ -110,12 +110,12 @@ class _PcExit:
         self.hbr = float(hbr)
         self.t = np.ascontiguousarray(
             np.broadcast_to(np.asarray(target, float), (len(mu0),)))  # per row
-        s = np.linalg.eigvalsh(e2 @ cov @ np.swapaxes(e2, -1, -2))
-        self.scale = np.sqrt(s[:, -1]) + hbr  # a first bracket length
         if not (np.isfinite(self.c).all() and np.isfinite(self.mu0).all()
                 and np.isfinite(self.v).all()):
             raise CovarianceError("min-norm burn: NaN or inf in the CDM's miss, relative "
                                   "velocity or combined covariance")
+        s = np.linalg.eigvalsh(e2 @ cov @ np.swapaxes(e2, -1, -2))
+        self.scale = np.sqrt(s[:, -1]) + hbr  # a first bracket length
 
     def __call__(self, rows, u):
         """l (n,) with Pc(mu0 + l u) = target (Pc <= target at the returned l)."""
