@@ -283,6 +283,11 @@ operational:
     w_collision: 0.0
     w_box: 10.0
     pool_events: null
+    # off here; params-operational-v2.yaml (the recipe of the v2 seed study) turns them on
+    history_features: false  # + fused-history features (all CDMs so far, combined)
+    w_unnecessary: 0.0  # per manoeuvre on an event whose no-burn final CDM is below threshold
+    late_start_fraction: 0.0  # training: replay rounds of late high-Pc states
+    late_start_cdms: 3  # ... starting at one of the last this many CDMs
   learned:  # learned controllers (docs/operational.md "Learned controllers")
     # the decision head: wait, or fire with a target Pc; the rule's least-delta-v solver
     # computes the burn that brings the current CDM's Pc to it (satavoid.operational.decision)

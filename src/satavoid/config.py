@@ -760,6 +760,13 @@ class OperationalEnvConfig(_Model):
     w_collision: NonNegFloat = 0.0
     w_box: NonNegFloat = 10.0
     pool_events: PosInt | None = None  # None: fresh events; n: the stream cycles over n
+    # the observation also holds the fused-history features (env.HISTORY_FEATURES)
+    history_features: Bool = False
+    w_unnecessary: NonNegFloat = 0.0  # a manoeuvre on an event not needing one (final CDM)
+    # training: fraction of the rounds replaying recent events that are above the threshold
+    # at one of the last late_start_cdms CDMs, from there (env.OperationalVecEnv)
+    late_start_fraction: Annotated[Float, Field(ge=0, lt=1)] = 0.0
+    late_start_cdms: PosInt = 3
 
 
 class OperationalPPOConfig(_Model):

@@ -81,6 +81,16 @@ FEATURES = (
     ("eff_ny", "asinh(A_yN dv_max / sigma_y)"),
 )
 OBS_DIM = len(FEATURES)
+# with operational.env.history_features: three more, appended. "fused" is every CDM so far
+# combined (inverse-covariance weighted: the CDM errors are independent, scenario step 4),
+# the best estimate of the true miss, so of where the final CDM's miss will be
+HISTORY_FEATURES = (
+    ("fused_x", "asinh(m_x / sigma_x): in-plane fused miss (burns so far) over the latest "
+     "in-plane 1-sigma"),
+    ("fused_y", "asinh(m_y / sigma_y)"),
+    ("log_pc_fused", "(clip(log10 Pc, -12, 0) + 6) / 6: combined Pc of the fused misses "
+     "(burns so far) with the latest CDM's covariances"),
+)
 
 
 @dataclass(frozen=True)
@@ -99,6 +109,17 @@ class OperationalEnvParams:
     w_collision: float = 0.0  # true collision (linear model: true miss < hbr)
     w_box: float = 10.0  # predicted end offset outside the box
     pool_events: int | None = None  # None: fresh events; n: the stream cycles over n
+    # observation: also the fused-history features (HISTORY_FEATURES)
+    history_features: bool = False
+    # reward: a manoeuvre on an event whose final CDM without any burn is below
+    # operational.pc_threshold (an unnecessary manoeuvre, the operational metric)
+    w_unnecessary: float = 0.0
+    # training (OperationalVecEnv): this fraction of the rounds of n_envs episodes replays
+    # recent events that are above operational.pc_threshold at a late CDM k0 (drawn from the
+    # last late_start_cdms) without any burn, from k0 on with no burn made: the rare
+    # late high-Pc decisions are seen often enough to be learned
+    late_start_fraction: float = 0.0
+    late_start_cdms: int = 3
 
     def __post_init__(self):
         for k in ("dv_max_mps", "fuel_budget_kg"):
@@ -109,6 +130,15 @@ class OperationalEnvParams:
         for k in ("w_risk", "w_missed", "w_dv_per_cmps", "w_manoeuvre", "w_collision", "w_box"):
             if getattr(self, k) < 0:
                 raise ValueError(f"operational.env.{k} must be >= 0, got {getattr(self, k)}")
+        if self.w_unnecessary < 0:
+            raise ValueError(f"operational.env.w_unnecessary must be >= 0, got "
+                             f"{self.w_unnecessary}")
+        if not 0 <= self.late_start_fraction < 1:
+            raise ValueError("operational.env.late_start_fraction must be in [0, 1), got "
+                             f"{self.late_start_fraction}")
+        if self.late_start_cdms < 1:
+            raise ValueError(f"operational.env.late_start_cdms must be >= 1, got "
+                             f"{self.late_start_cdms}")
         if self.pool_events is not None and self.pool_events < 1:
             raise ValueError(f"operational.env.pool_events must be >= 1, got {self.pool_events}")
 
@@ -125,6 +155,11 @@ def env_params(params, **over) -> OperationalEnvParams:
         d = base.model_dump() if hasattr(base, "model_dump") else dict(base)
         ep = OperationalEnvParams(**d)
     return dataclasses.replace(ep, **over) if over else ep
+
+
+def features(ep: OperationalEnvParams | None = None) -> tuple:
+    """The observation's (name, definition) pairs under env params `ep` (default: FEATURES)."""
+    return FEATURES + (HISTORY_FEATURES if ep is not None and ep.history_features else ())
 
 
 # --------------------------------------------------------------------------- events
@@ -219,13 +254,19 @@ class OperationalCore:
         self.dv_sum = z(B)
         self.n_man = z(B, np.int64)
         self.burns = z((B, K, 3))  # ECI burns made
+        self.info = z((B, M, 3, 3))  # sum over the CDMs so far of C_k^-1 (history features)
+        self.info_r = z((B, M, 3))  # sum of C_k^-1 r_k
         self.src: list = [None] * B
         tau = self.tl.t_end_s - self.tl.t_cdm_s
         self.hcw_end = hcw_rv(tau, self.n_rps)  # (K, 3, 3)
 
     # ------------------------------------------------------------------ loading
-    def load(self, rows, events: list[tuple[S.Events, int]]) -> None:
+    def load(self, rows, events: list[tuple[S.Events, int]], k0: int = 0) -> None:
+        """Start episodes on `rows`: event (block, column) each, at CDM k0 (the CDMs before
+        it received, no burn made)."""
         rows = np.asarray(rows, np.int64)
+        if not 0 <= k0 < self.K:
+            raise ValueError(f"start CDM k0 must be in [0, {self.K - 1}], got {k0}")
         for r, (ev, c) in zip(rows.tolist(), events):
             if ev.n_slots != self.M:
                 raise ValueError(f"event block has {ev.n_slots} threat slots, the core "
@@ -243,13 +284,36 @@ class OperationalCore:
             self.r_true_rel[r] = ev.threat_r_tca[c] - ev.agent_r_tca[c]
             self.speed[r] = ev.speed_mps[c]
             self.src[r] = (ev, c)
-        self.k[rows] = 0
+        self.k[rows] = k0
         self.shift[rows] = 0.0
         self.box_rtn[rows] = 0.0
         self.mass[rows] = self.cfg.mass_kg
         self.dv_sum[rows] = 0.0
         self.n_man[rows] = 0
         self.burns[rows] = 0.0
+        self.info[rows] = 0.0
+        self.info_r[rows] = 0.0
+        if self.ep.history_features:
+            for k in range(k0 + 1):
+                self._fuse(rows, k)
+
+    def _fuse(self, rows, k: int) -> None:
+        """Add CDM k of `rows` to their fused-history sums (active threat slots)."""
+        cov = self.cov[rows, :, k]
+        act = self.active[rows]
+        cov = np.where(act[..., None, None], cov, np.eye(3))
+        inv = np.linalg.inv(cov)
+        inv = np.where(act[..., None, None], inv, 0.0)
+        self.info[rows] += inv
+        self.info_r[rows] += np.einsum("bmij,bmj->bmi", inv, self.r_rel[rows, :, k])
+
+    def fused_r_rel(self) -> np.ndarray:
+        """(B, M, 3) fused relative position at TCA of every threat (the CDMs so far,
+        inverse-covariance weighted; no burn); inactive slots: the latest CDM's."""
+        act = self.active
+        info = np.where(act[..., None, None], self.info, np.eye(3))
+        r = np.linalg.solve(info, self.info_r[..., None])[..., 0]
+        return np.where(act[..., None], r, self._at_threat(self.r_rel))
 
     # ------------------------------------------------------------------ linear model
     def _at(self, x, k=None):
@@ -261,19 +325,22 @@ class OperationalCore:
         k = self.k if k is None else k
         return x[np.arange(self.n), :, np.minimum(k, self.K - 1)]
 
-    def pc_threats_now(self, k=None) -> np.ndarray:
+    def pc_threats_now(self, k=None, shift=None, r_rel=None) -> np.ndarray:
         """(B, M) Pc of each threat's CDM k (default: the current one) with the burns so
-        far (linear; 0 for inactive slots)."""
+        far (linear; 0 for inactive slots). shift: another agent TCA shift (B, 3) than the
+        burns'; r_rel: other relative positions (B, M, 3) than CDM k's (its covariance)."""
         B, M = self.n, self.M
-        r = self._at_threat(self.r_rel, k) - self.shift[:, None]
+        shift = self.shift if shift is None else shift
+        r = (self._at_threat(self.r_rel, k) if r_rel is None else r_rel) - shift[:, None]
         pc = pc_foster(r.reshape(-1, 3), self.v_rel.reshape(-1, 3),
                        self._at_threat(self.cov, k).reshape(-1, 3, 3),
                        self.cfg.hbr_m).reshape(B, M)
         return np.where(self.active, pc, 0.0)
 
-    def pc_now(self, k=None) -> np.ndarray:
-        """Combined Pc of CDM k (default: the current one) with the burns so far (linear)."""
-        return S.combined_pc(self.pc_threats_now(k), axis=1)
+    def pc_now(self, k=None, shift=None) -> np.ndarray:
+        """Combined Pc of CDM k (default: the current one) with the burns so far (linear;
+        shift: as `pc_threats_now`)."""
+        return S.combined_pc(self.pc_threats_now(k, shift), axis=1)
 
     def top_threat(self) -> np.ndarray:
         """(B,) slot of the active threat with the highest current Pc (ties: lowest)."""
@@ -307,6 +374,12 @@ class OperationalCore:
             np.log10(self.speed[rows, top]) / 3.0, np.arcsinh(sh / sig),
             self.dv_sum / self.ep.dv_max_mps,
             self.n_man / self.K, np.swapaxes(eff, 1, 2).reshape(self.n, 6)])
+        if self.ep.history_features:
+            rf = self.fused_r_rel()
+            mf = np.einsum("bij,bj->bi", e2, rf[rows, top] - self.shift)
+            pf = S.combined_pc(self.pc_threats_now(r_rel=rf), axis=1)
+            lpf = np.clip(np.log10(np.maximum(pf, 1e-300)), LOG10_PC_MIN, 0.0)
+            obs = np.column_stack([obs, np.arcsinh(mf / sig), (lpf + 6.0) / 6.0])
         return np.clip(np.nan_to_num(obs, nan=0.0), -CLIP, CLIP).astype(np.float32)
 
     def burn_of_action(self, action) -> np.ndarray:
@@ -360,7 +433,17 @@ class OperationalCore:
             off = np.abs(self.box_offset_deg()).max(axis=1)
             box = np.where(done, -ep.w_box * (off > cfg.box_half_width_deg), 0.0)
         comp.update(risk_cost=risk, missed_cost=missed, collision_cost=coll, box_cost=box)
+        if ep.w_unnecessary > 0:
+            unn = np.zeros(self.n)
+            if done.any():
+                pc0 = self.pc_now(np.full(self.n, self.K - 1), shift=np.zeros((self.n, 3)))
+                unn = (done & (self.n_man > 0) & (pc0 < cfg.pc_threshold)).astype(float)
+            comp["unnecessary_cost"] = -ep.w_unnecessary * unn
         self.k += 1
+        if ep.history_features:
+            go = np.flatnonzero(self.k < self.K)
+            for k in np.unique(self.k[go]):
+                self._fuse(go[self.k[go] == k], int(k))
         return CoreStep(sum(comp.values()), comp, done, dv_rtn)
 
     def true_miss_m(self) -> np.ndarray:
@@ -440,7 +523,7 @@ class OperationalEnv(gym.Env):
         self.params = resolve_params(params)
         self.ep = ep or env_params(self.params)
         self.core = OperationalCore(self.params, 1, self.ep)
-        self.observation_space = _box(OBS_DIM)
+        self.observation_space = _box(len(features(self.ep)))
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self._fm = fm
         self._src = EventSource(self.params.operational, self.ep.seed, self.ep.pool_events, fm)
@@ -483,9 +566,19 @@ class OperationalEnv(gym.Env):
 
 # --------------------------------------------------------------------------- SB3
 class OperationalVecEnv(VecEnv):
-    """n_envs operational episodes stepped by one OperationalCore. Every episode has K
-    steps, so all envs end together; the batch of episode round m plays positions
-    m * n_envs + i (i = rank) of stream `seed` (default operational.env.seed)."""
+    """n_envs operational episodes stepped by one OperationalCore. All envs of a round start
+    at the same CDM, so they end together; fresh round m plays positions m * n_envs + i
+    (i = rank) of stream `seed` (default operational.env.seed) from CDM 0.
+
+    Late starts (operational.env.late_start_fraction > 0, training): before each round after
+    the first, a draw of the stream `rng([seed, 7, round])` decides whether it is a replay
+    round instead: a CDM k0 among the last late_start_cdms, and n_envs events drawn (with
+    replacement when fewer) from those of the last LATE_POOL_ROUNDS fresh rounds whose
+    no-burn Pc at CDM k0 is above operational.pc_threshold, flown from k0 with no burn
+    made. k0's Pc is what the agent observes at k0, so this oversamples states, not
+    outcomes. No such event: a fresh round."""
+
+    LATE_POOL_ROUNDS = 8
 
     def __init__(self, params, n_envs: int, seed: int | None = None,
                  ep: OperationalEnvParams | None = None, fm=None):
@@ -498,16 +591,44 @@ class OperationalVecEnv(VecEnv):
         self._seed = int(self.ep.seed if seed is None else seed)
         self._src = EventSource(self.params.operational, self._seed, self.ep.pool_events, fm)
         self._round = 0
+        self._loads = 0  # rounds started (fresh and replay)
+        self._k0 = 0
         self._ret = np.zeros(n_envs)
         self._actions = np.zeros((n_envs, 3))
         self.render_mode = None
-        super().__init__(n_envs, _box(OBS_DIM),
+        if self.ep.late_start_cdms > self.core.K:
+            raise ValueError(f"operational.env.late_start_cdms ({self.ep.late_start_cdms}) "
+                             f"exceeds the CDMs per event ({self.core.K})")
+        super().__init__(n_envs, _box(len(features(self.ep))),
                          spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32))
+
+    def _replay(self) -> tuple[np.ndarray, int] | None:
+        """(positions, k0) of a replay round, or None for a fresh one."""
+        ep, n, K = self.ep, self.num_envs, self.core.K
+        if ep.late_start_fraction <= 0 or self._round == 0:
+            return None
+        g = np.random.default_rng([self._seed, 7, self._loads])
+        if g.random() >= ep.late_start_fraction:
+            return None
+        k0 = K - 1 - int(g.integers(ep.late_start_cdms))
+        lo = max(0, self._round - self.LATE_POOL_ROUNDS) * n
+        pos = np.arange(lo, self._round * n)
+        pc = np.array([ev.pc[c, k0] for ev, c in self._src.get(pos)])
+        hot = pos[pc > self.params.operational.pc_threshold]
+        if not len(hot):
+            return None
+        return g.choice(hot, n, replace=len(hot) < n), k0
 
     def _load(self):
         n = self.num_envs
-        self.core.load(np.arange(n), self._src.get(self._round * n + np.arange(n)))
-        self._round += 1
+        rep = self._replay()
+        if rep is None:
+            pos, self._k0 = self._round * n + np.arange(n), 0
+            self._round += 1
+        else:
+            pos, self._k0 = rep
+        self.core.load(np.arange(n), self._src.get(pos), self._k0)
+        self._loads += 1
         self._ret[:] = 0.0
 
     def seed(self, seed=None):
@@ -515,7 +636,7 @@ class OperationalVecEnv(VecEnv):
             self._seed = int(seed)
             self._src = EventSource(self.params.operational, self._seed, self.ep.pool_events,
                                     self._fm)
-            self._round = 0
+            self._round = self._loads = 0
         return [self._seed] * self.num_envs
 
     def reset(self):
@@ -542,7 +663,8 @@ class OperationalVecEnv(VecEnv):
             for i in range(self.num_envs):
                 infos[i].update(terminal_observation=obs[i], pc_final_linear=float(pcf[i]),
                                 dv_total_mps=float(self.core.dv_sum[i]),
-                                episode={"r": float(self._ret[i]), "l": self.core.K})
+                                episode={"r": float(self._ret[i]),
+                                         "l": self.core.K - self._k0})
                 infos[i]["TimeLimit.truncated"] = False
             self._load()
             obs = self.core.observe()

@@ -28,7 +28,7 @@ import numpy as np
 from satavoid.controllers.model_spec import ModelSpecError, with_spec
 from satavoid.fileio import atomic_write_json, replace_path, write_csv
 from satavoid.operational.decision import DecisionVecEnv, decode
-from satavoid.operational.env import FEATURES
+from satavoid.operational.env import env_params, features
 
 ALGOS = ("ppo", "dqn")
 SPEC_FILE = "satavoid.json"
@@ -67,7 +67,8 @@ def _check_algo(algo: str) -> None:
 def model_spec(params, algo: str) -> dict[str, Any]:
     flat = params.flat()
     return {"spec_version": SPEC_VERSION, "algo": f"operational_{algo}",
-            "params_hash": params.hash(), "features": [f[0] for f in FEATURES],
+            "params_hash": params.hash(),
+            "features": [f[0] for f in features(env_params(params))],
             "keys": {k: flat[k] for k in SPEC_KEYS}}
 
 
@@ -92,7 +93,7 @@ def check_spec(path: str | Path, params, algo: str) -> dict[str, Any]:
              for k, v in want["keys"].items() if spec["keys"].get(k) != v]
     if spec.get("features") != want["features"]:
         diffs.append("observation features: the model's differ from this code's "
-                     "(satavoid.operational.env.FEATURES)")
+                     "(satavoid.operational.env.features)")
     if diffs:
         raise ModelSpecError(f"{path} was trained with other observation/action settings "
                              "than the params in use:\n  " + "\n  ".join(diffs))
