@@ -7,8 +7,8 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 snapshot=$(cd "$root/.." && pwd)/shared/data/celestrak-2024-12-03
-for run in a b; do
-  echo "-- smoke run $run"
+smoke_run() {  # one smoke DAG run from a fresh clone into $work/$1
+  local run=$1
   git clone -q "$root" "$work/$run"
   cd "$work/$run"
   ln -s "$root/.venv" .venv
@@ -19,9 +19,23 @@ for run in a b; do
   dvc repro --force --no-run-cache
   echo "   run $run: dvc repro took $(( $(date +%s) - t0 )) s"
   dvc status
-  if ! dvc status --quiet; then echo "FAIL: dvc status not clean after repro"; exit 1; fi
-  cd "$root"
+  if ! dvc status --quiet; then echo "FAIL: dvc status not clean after repro"; return 1; fi
+}
+# the two runs at once (each is mostly one core; separate clones, caches and MLflow stores)
+echo "-- smoke runs a and b, concurrently"
+pids=()
+for run in a b; do
+  ( set -euo pipefail; smoke_run "$run" ) > "$work/$run.log" 2>&1 &
+  pids+=($!)
 done
+fail=0
+for i in 0 1; do
+  run=$([ "$i" = 0 ] && echo a || echo b)
+  if ! wait "${pids[$i]}"; then fail=1; echo "FAIL: smoke run $run failed"; fi
+  echo "-- smoke run $run log"; tr '\r' '\n' < "$work/$run.log" | grep -v '^\s*$' | tail -60
+done
+[ "$fail" = 0 ] || exit 1
+cd "$root"
 python "$root/.ci/compare_runs.py" "$work/a" "$work/b"
 
 echo "-- dvc push from run a, dvc pull into a fresh clone (the default remote works as is)"
