@@ -35,6 +35,8 @@ for i in 0 1; do
   echo "-- smoke run $run log"; tr '\r' '\n' < "$work/$run.log" | grep -v '^\s*$' | tail -60
 done
 [ "$fail" = 0 ] || exit 1
+# the runs' PATH stayed in their subshells: the checks below use the venv explicitly
+export PATH="$root/.venv/bin:$PATH"
 cd "$root"
 python "$root/.ci/compare_runs.py" "$work/a" "$work/b"
 
