@@ -33,6 +33,11 @@ def test_seed_study_end_to_end_and_resume(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     metrics = json.loads((work / "metrics.json").read_text())
     assert summary["info"]["params_hash"] == params.hash() and summary["info"]["events"] == N
+    # the recipe it trained with is in the summary and the table, not only behind the hash
+    assert {k: summary["info"]["training_env"][k] for k in V2} == V2
+    assert summary["info"]["training_env"] == params.operational.env.model_dump(mode="json")
+    assert "history_features True, w_unnecessary 1.0, late_start_fraction 0.2" in (
+        out / "table.md").read_text()
     rule = SD.flat_metrics(metrics["rule_based"], metrics["rule_based"])
     assert summary["rule_based"] == rule
     ppo = summary["algorithms"]["ppo"]

@@ -121,6 +121,13 @@ def markdown(summary: dict, info: dict) -> str:
              "", f"{info['events']:,} evaluation events (operational.seed {info['seed']}), "
              f"seeds {', '.join(map(str, info['seeds']))}. Intervals: 95 % bootstrap over the "
              "seeds (mean, IQM).", ""]
+    if "training_env" in info:
+        env = info["training_env"]
+        lines += ["Training recipe (operational.env): " + ", ".join(
+            f"{k} {env[k]}" for k in ("history_features", "w_unnecessary", "late_start_fraction",
+                                       "late_start_cdms", "w_dv_per_cmps", "w_missed",
+                                       "w_risk")) + f"; train_nominal_miss_sigma_max "
+                  f"{info['train_nominal_miss_sigma_max']}.", ""]
     for a, d in summary["algorithms"].items():
         lines += [f"## {a}", "", "| metric | rule | mean [95 % CI] | IQM [95 % CI] | worst "
                   "(seed) |", "| --- | --- | --- | --- | --- |"]
@@ -183,7 +190,11 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
     summary = summarize(per, rule, algos, [int(s) for s in seeds])
     info = {"events": n, "seed": cfg.seed, "seeds": [int(s) for s in seeds],
             "algorithms": list(algos), "params_hash": params.hash(),
-            "timesteps": {a: getattr(cfg.learned, a).total_timesteps for a in algos}}
+            "timesteps": {a: getattr(cfg.learned, a).total_timesteps for a in algos},
+            # the training recipe (reward, observation, replay): a study is readable
+            # without the params file it ran from
+            "training_env": cfg.env.model_dump(mode="json"),
+            "train_nominal_miss_sigma_max": cfg.learned.train_nominal_miss_sigma_max}
     atomic_write_json(out / "summary.json", {"info": info, **summary})
     atomic_write_text(out / "table.md", markdown(summary, info))
     print(markdown(summary, info))
