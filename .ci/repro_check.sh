@@ -23,14 +23,15 @@ smoke_run() {  # one smoke DAG run from a fresh clone into $work/$1
 }
 # the two runs at once (each is mostly one core; separate clones, caches and MLflow stores)
 echo "-- smoke runs a and b, concurrently"
+runs=(a b)
 pids=()
-for run in a b; do
+for run in "${runs[@]}"; do
   ( set -euo pipefail; smoke_run "$run" ) > "$work/$run.log" 2>&1 &
   pids+=($!)
 done
 fail=0
 for i in 0 1; do
-  run=$([ "$i" = 0 ] && echo a || echo b)
+  run=${runs[$i]}
   if ! wait "${pids[$i]}"; then fail=1; echo "FAIL: smoke run $run failed"; fi
   echo "-- smoke run $run log"; tr '\r' '\n' < "$work/$run.log" | grep -v '^\s*$' | tail -60
 done

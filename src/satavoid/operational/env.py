@@ -127,12 +127,10 @@ class OperationalEnvParams:
                 raise ValueError(f"operational.env.{k} must be > 0, got {getattr(self, k)}")
         if not 0 <= self.deadband < 1:
             raise ValueError(f"operational.env.deadband must be in [0, 1), got {self.deadband}")
-        for k in ("w_risk", "w_missed", "w_dv_per_cmps", "w_manoeuvre", "w_collision", "w_box"):
+        for k in ("w_risk", "w_missed", "w_dv_per_cmps", "w_manoeuvre", "w_collision", "w_box",
+                  "w_unnecessary"):
             if getattr(self, k) < 0:
                 raise ValueError(f"operational.env.{k} must be >= 0, got {getattr(self, k)}")
-        if self.w_unnecessary < 0:
-            raise ValueError(f"operational.env.w_unnecessary must be >= 0, got "
-                             f"{self.w_unnecessary}")
         if not 0 <= self.late_start_fraction < 1:
             raise ValueError("operational.env.late_start_fraction must be in [0, 1), got "
                              f"{self.late_start_fraction}")
