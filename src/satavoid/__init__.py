@@ -1,5 +1,10 @@
 """satavoid: reproducible pipeline for autonomous satellite collision avoidance."""
 
+# first, before anything imports numpy or torch: one SIMD level on every x86-64 CPU
+from satavoid import simd as _simd
+
+_simd.pin()
+
 __version__ = "0.1.0"
 ENV_ID = "satavoid/SatAvoid-v0"
 

@@ -22,6 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from satavoid import simd
 from satavoid.config import Params
 
 EVAL_RUN_FILE = "reports/mlflow_eval_run.json"
@@ -325,6 +326,7 @@ def start_run(params: Params, stage: str, run_name: str | None = None) -> Iterat
         "params_hash": params.hash(),
         "host": socket.gethostname(),
         "pid": str(os.getpid()),
+        "simd": simd.summary(),  # the SIMD level the numbers were computed at
     }
     with _sigterm_raises(), mlflow.start_run(
             run_name=run_name or f"{stage}-{tags['dvc_experiment']}", tags=tags) as run:
