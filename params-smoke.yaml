@@ -15,9 +15,9 @@ training:
   eval_every_steps: 1024
   validation_episodes: 4
   curriculum:
-    - {name: basic, steps: 1024, collision_probability: 0.4, debris_radius_m: 25.0}
-    - {name: intermediate, steps: 1024, collision_probability: 0.6, debris_radius_m: 50.0}
-    - {name: advanced, steps: 1024, collision_probability: 1.0, debris_radius_m: 50.0}
+    - {name: basic, steps: 1024, collision_probability: 0.4, debris_radius_m: 25.0, ttc_steps: [4, 22]}
+    - {name: intermediate, steps: 1024, collision_probability: 0.6, debris_radius_m: 50.0, ttc_steps: [4, 22]}
+    - {name: advanced, steps: 1024, collision_probability: 1.0, debris_radius_m: 50.0, ttc_steps: [4, 22]}
   ppo:
     total_timesteps: 3072
     n_envs: 4

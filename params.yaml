@@ -160,19 +160,25 @@ controllers:
     replan_horizon_s: 600.0
     bound_margin: 0.001
 training:
+  # every stage warns 4-22 steps ahead (40-220 s): from about the shortest warning in which
+  # a full-throttle dodge still clears two collision radii to the paper's scenario.collision
+  # .ttc_steps (18-22); the evaluation splits keep the paper's (docs/robustness.md)
   curriculum:
   - name: basic
     steps: 250000
     collision_probability: 0.4
     debris_radius_m: 25.0
+    ttc_steps: [4, 22]
   - name: intermediate
     steps: 350000
     collision_probability: 0.6
     debris_radius_m: 50.0
+    ttc_steps: [4, 22]
   - name: advanced
     steps: 400000
     collision_probability: 1.0
     debris_radius_m: 50.0  # the eval radius (the paper's curriculum: 100; params-paper-recipe.yaml)
+    ttc_steps: [4, 22]
   eval_every_steps: 20000
   reward_scale: 0.01
   validation_episodes: 50
@@ -283,10 +289,10 @@ operational:
     w_collision: 0.0
     w_box: 10.0
     pool_events: null
-    # off here; params-operational-v2.yaml (the recipe of the v2 seed study) turns them on
-    history_features: false  # + fused-history features (all CDMs so far, combined)
-    w_unnecessary: 0.0  # per manoeuvre on an event whose no-burn final CDM is below threshold
-    late_start_fraction: 0.0  # training: replay rounds of late high-Pc states
+    # the v2 training recipe (docs/operational.md); params-operational-v1.yaml turns it off
+    history_features: true  # + fused-history features (all CDMs so far, combined)
+    w_unnecessary: 1.0  # per manoeuvre on an event whose no-burn final CDM is below threshold
+    late_start_fraction: 0.2  # training: replay rounds of late high-Pc states
     late_start_cdms: 3  # ... starting at one of the last this many CDMs
   learned:  # learned controllers (docs/operational.md "Learned controllers")
     # the decision head: wait, or fire with a target Pc; the rule's least-delta-v solver

@@ -421,8 +421,15 @@ def test_threat_tca_must_be_inside_the_episode():
 
 @pytest.mark.parametrize("algo", ["ppo", "dqn"])
 def test_threat_tca_must_be_inside_a_training_episode(algo):
-    with pytest.raises(ConfigError, match="scenario.collision.ttc_steps") as err:
+    # the default stages warn 4-22 steps ahead: their own ttc_steps are checked
+    with pytest.raises(ConfigError, match=r"training.curriculum.0.ttc_steps") as err:
         parse_params({"training": {algo: {"max_episode_steps": 20}}})
+    assert f"training.{algo}.max_episode_steps" in str(err.value)
+    # stages without their own: the scenario's
+    plain = [{"name": n, "steps": 100_000, "collision_probability": 1.0,
+              "debris_radius_m": 50.0} for n in ("a", "b")]
+    with pytest.raises(ConfigError, match="scenario.collision.ttc_steps") as err:
+        parse_params({"training": {algo: {"max_episode_steps": 20}, "curriculum": plain}})
     assert f"training.{algo}.max_episode_steps" in str(err.value)
     ok = parse_params({"training": {algo: {"max_episode_steps": 23}}})
     assert ok.training_episode_steps(algo) == 23

@@ -1,6 +1,7 @@
-"""The operational env's v2 training recipe (params-operational-v2.yaml): the fused-history
-features, the unnecessary-manoeuvre reward and the late-start replay rounds
-(satavoid.operational.env)."""
+"""The operational env's v2 training recipe (params.yaml's default; params-operational-v1.yaml
+turns it off): the fused-history features, the unnecessary-manoeuvre reward and the
+late-start replay rounds (satavoid.operational.env). The tests start from the v1 switches
+and turn each on, so "off" is checked to be the v1 env exactly."""
 
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from satavoid.operational.decision import DecisionVecEnv
 from satavoid.risk.pc import pc_foster
 
 N = 24
-P = parse_params({"operational": {"chunk_events": N}})
+V1 = {"history_features": False, "w_unnecessary": 0.0, "late_start_fraction": 0.0}
+P = parse_params({"operational": {"chunk_events": N, "env": V1}})
 CFG = P.operational
 V2 = {"history_features": True, "w_unnecessary": 1.0, "late_start_fraction": 0.5,
       "late_start_cdms": 3}
@@ -44,7 +46,7 @@ def _gls(pairs, k):
     return np.array(out)
 
 
-def test_features_off_by_default_and_appended_when_on(pairs):
+def test_features_off_in_v1_and_appended_when_on(pairs):
     base, v2 = _core(pairs), _core(pairs, history_features=True)
     assert OE.features(base.ep) == OE.FEATURES and base.observe().shape == (N, OE.OBS_DIM)
     names = [f[0] for f in OE.features(v2.ep)]
@@ -97,11 +99,12 @@ def test_unnecessary_manoeuvre_cost(pairs):
     off = _core(pairs)
     for _k in range(off.K):
         res = off.step_burn(np.zeros((N, 3)))
-    assert "unnecessary_cost" not in res.components  # default: the v1 reward, no new term
+    assert "unnecessary_cost" not in res.components  # off: the v1 reward, no new term
 
 
 # training-like events: more of them above the threshold late (as training_params does)
-PT = parse_params({"operational": {"chunk_events": N, "nominal_miss_sigma_max": 2.0}})
+PT = parse_params({"operational": {"chunk_events": N, "nominal_miss_sigma_max": 2.0,
+                                   "env": V1}})
 
 
 def _rounds(ep_over, n_rounds=12, seed=4005):
@@ -154,13 +157,19 @@ def test_v2_params_validated_with_the_key_named():
         OE.OperationalEnvParams(late_start_fraction=-0.1)
 
 
-def test_v2_profile_file_applies():
+def test_params_default_to_v2_and_the_v1_ablation_file_turns_it_off():
     from pathlib import Path
 
     from satavoid.cli import merge
     from satavoid.config import read_yaml
 
     root = Path(__file__).resolve().parents[1]
-    merged = merge(read_yaml(root / "params.yaml"), read_yaml(root / "params-operational-v2.yaml"))
-    e = parse_params(merged).operational.env
+    e = parse_params(read_yaml(root / "params.yaml")).operational.env
     assert e.history_features and e.w_unnecessary > 0 and e.late_start_fraction > 0
+    merged = merge(read_yaml(root / "params.yaml"), read_yaml(root / "params-operational-v1.yaml"))
+    e1 = parse_params(merged).operational.env
+    assert not e1.history_features and e1.w_unnecessary == 0 and e1.late_start_fraction == 0
+    # v1 differs from params.yaml in the three v2 switches only
+    v1, v2 = e1.model_dump(), e.model_dump()
+    assert {k for k in v2 if v1[k] != v2[k]} == {"history_features", "w_unnecessary",
+                                                 "late_start_fraction"}

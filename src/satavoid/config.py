@@ -655,11 +655,11 @@ class TrainingConfig(_Model):
     # params-paper-recipe.yaml): a gated policy sizes its dodge for the radius it trains on
     curriculum: tuple[CurriculumStage, ...] = (
         CurriculumStage(name="basic", steps=250_000, collision_probability=0.4,
-                        debris_radius_m=25.0),
+                        debris_radius_m=25.0, ttc_steps=(4, 22)),
         CurriculumStage(name="intermediate", steps=350_000, collision_probability=0.6,
-                        debris_radius_m=50.0),
+                        debris_radius_m=50.0, ttc_steps=(4, 22)),
         CurriculumStage(name="advanced", steps=400_000, collision_probability=1.0,
-                        debris_radius_m=50.0),
+                        debris_radius_m=50.0, ttc_steps=(4, 22)),
     )
     eval_every_steps: PosInt = 20_000
     # the learner sees reward * reward_scale (returns of O(1e3) leave PPO's value head with
@@ -761,11 +761,11 @@ class OperationalEnvConfig(_Model):
     w_box: NonNegFloat = 10.0
     pool_events: PosInt | None = None  # None: fresh events; n: the stream cycles over n
     # the observation also holds the fused-history features (env.HISTORY_FEATURES)
-    history_features: Bool = False
-    w_unnecessary: NonNegFloat = 0.0  # a manoeuvre on an event not needing one (final CDM)
+    history_features: Bool = True
+    w_unnecessary: NonNegFloat = 1.0  # a manoeuvre on an event not needing one (final CDM)
     # training: fraction of the rounds replaying recent events that are above the threshold
     # at one of the last late_start_cdms CDMs, from there (env.OperationalVecEnv)
-    late_start_fraction: Annotated[Float, Field(ge=0, lt=1)] = 0.0
+    late_start_fraction: Annotated[Float, Field(ge=0, lt=1)] = 0.2
     late_start_cdms: PosInt = 3
 
 
