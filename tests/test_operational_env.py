@@ -51,7 +51,9 @@ def test_observation_fixed_size_finite_for_every_decision(loaded):
     rng = np.random.default_rng(1)
     a = rng.uniform(-1, 1, (N, core.K, 3)) * (rng.random((N, core.K, 1)) < 0.3)
     obs, rew = _run(core, a)
-    assert obs.shape == (core.K + 1, N, OE.OBS_DIM) and obs.dtype == np.float32
+    # the v1 features, then (v2, params.yaml's default) the fused-history ones
+    assert obs.shape == (core.K + 1, N, len(OE.features(core.ep))) and obs.dtype == np.float32
+    assert [f[0] for f in OE.features(core.ep)][:OE.OBS_DIM] == [f[0] for f in OE.FEATURES]
     assert np.isfinite(obs).all() and np.isfinite(rew).all()
     assert np.abs(obs).max() <= OE.CLIP
     assert len(OE.FEATURES) == OE.OBS_DIM

@@ -19,10 +19,12 @@ from satavoid.risk.pc import pc_foster
 
 N1 = 40  # events of the one-threat reference
 N = 200  # events of the [2, 3] profile
-# the reward weights the reference numbers below were recorded with (the defaults then)
+# the reward weights and the (v1) observation the reference numbers below were recorded
+# with (the defaults then)
 P1 = parse_params({"operational": {"chunk_events": N1, "env": {
     "risk_log10_floor": -5.0, "w_missed": 2.0, "w_dv_per_cmps": 1.0, "w_manoeuvre": 0.05,
-    "w_collision": 100.0}}})
+    "w_collision": 100.0, "history_features": False, "w_unnecessary": 0.0,
+    "late_start_fraction": 0.0}}})
 P23 = parse_params({"operational": {"chunk_events": N, "n_threats": [2, 3]}})
 CFG = P23.operational
 
@@ -311,7 +313,8 @@ def test_env_observes_the_top_threat_and_rewards_the_combined_pc(ev, rec):
     for _ in range(core.K):
         res = core.step(np.zeros((n, 3)))
         obs.append(core.observe())
-    assert np.isfinite(np.array(obs)).all() and np.array(obs).shape[-1] == OE.OBS_DIM
+    assert np.isfinite(np.array(obs)).all()
+    assert np.array(obs).shape[-1] == len(OE.features(core.ep))  # v2 default: 21 + 3
     pcf = core.pc_final_linear()
     np.testing.assert_array_equal(pcf, rec["no_action"]["pc_final"][:n])
     missed = -core.ep.w_missed * (pcf > CFG.pc_threshold)
