@@ -197,11 +197,7 @@ stages:
       - src/satavoid/determinism.py
       - src/satavoid/controllers/model_spec.py
       - src/satavoid/env/vec_env.py
-      - src/satavoid/operational/burns.py
-      - src/satavoid/operational/decision.py
-      - src/satavoid/operational/env.py
-      - src/satavoid/operational/scenario.py
-      - src/satavoid/operational/train.py
+      - src/satavoid/operational  # train, env, decision, scenario, burns; selection's evaluate
       - src/satavoid/astro
       - src/satavoid/risk
     params: &operational_train_params

@@ -39,7 +39,9 @@ operational:
   chunk_events: 60
   learned:  # a few hundred episodes: the smoke checks the plumbing, not the policy
     ppo: {total_timesteps: 5376, n_envs: 8, rollout_episodes: 4, batch_size: 168, n_epochs: 2}
-    dqn: {total_timesteps: 5000, n_envs: 8, learning_starts: 1000, buffer_size: 5000}
+    dqn: {total_timesteps: 5000, n_envs: 8, learning_starts: 1000, buffer_size: 5000,
+          select_every_steps: 2500}
+    validation_events: 60
 robustness:  # a few episodes per variant; the smoke episodes end at step 60
   episodes: 6
   variants:

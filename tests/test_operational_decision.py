@@ -22,7 +22,8 @@ def _params(**op):
     small = {"learned": {"ppo": {"total_timesteps": 1344, "n_envs": 4, "rollout_episodes": 2,
                                  "batch_size": 84, "n_epochs": 2},
                          "dqn": {"total_timesteps": 1200, "n_envs": 4, "learning_starts": 200,
-                                 "buffer_size": 2000}}}
+                                 "buffer_size": 2000, "select_every_steps": 400},
+                         "validation_events": N}}
     return parse_params({"operational": {"chunk_events": N, **small, **op}})
 
 P = _params()
@@ -105,6 +106,10 @@ def test_decode_box_and_discrete():
     ({"dqn": {"learning_starts": 10, "total_timesteps": 5}},
      "operational.learned.dqn.learning_starts"),
     ({"ppo": {"n_envs": 0}}, "operational.learned.ppo.n_envs"),
+    ({"ppo": {"select_every_steps": 0}}, "operational.learned.ppo.select_every_steps"),
+    ({"validation_seed": 4004}, "operational.learned.validation_seed"),
+    ({"validation_seed": 4005}, "operational.learned.validation_seed"),
+    ({"validation_events": 0}, "operational.learned.validation_events"),
 ])
 def test_params_errors_name_the_key(over, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
@@ -126,7 +131,8 @@ def trained(tmp_path_factory):
 def test_training_is_bit_reproducible(trained, algo):
     a, b, ia, ib = trained[algo]
     assert ia["timesteps"] >= getattr(P.operational.learned, algo).total_timesteps
-    for f in ("progress.csv", "train.json"):
+    files = ("progress.csv", "train.json") + (("validation.csv",) if algo == "dqn" else ())
+    for f in files:
         assert (a / f).read_bytes() == (b / f).read_bytes(), f
     # the zip's members (SB3 stamps the entries and data's start_time with the wall clock)
     import json

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satavoid.config import parse_params
+from satavoid.config import ConfigError, parse_params
 from satavoid.operational import env as OE
 from satavoid.operational.controllers import CdmSeries, rule_based
 from satavoid.operational.evaluate import evaluate_chunk
@@ -135,8 +135,8 @@ def test_deadband_bound_and_fuel_cut():
     cut = core.ve_mps * np.log(CFG.mass_kg / (CFG.mass_kg - 1e-4))
     assert cut < full
     assert np.linalg.norm(dv[1]) == pytest.approx(cut, rel=1e-9)
-    with pytest.raises(ValueError, match="operational.env.deadband"):
-        OE.OperationalEnvParams(deadband=1.5)
+    with pytest.raises(ConfigError, match="operational.env.deadband"):
+        OE.env_params(P, deadband=1.5)
 
 
 def test_determinism_same_seed_same_events():

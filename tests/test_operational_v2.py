@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from satavoid.config import ConfigError, parse_params
+from satavoid.config import ConfigError, OperationalEnvConfig, parse_params
 from satavoid.operational import env as OE
 from satavoid.operational.decision import DecisionVecEnv
 from satavoid.risk.pc import pc_foster
@@ -154,7 +154,7 @@ def test_v2_params_validated_with_the_key_named():
     with pytest.raises(ValueError, match="late_start_cdms"):
         DecisionVecEnv(P, 2, "discrete", ep=OE.env_params(P, late_start_cdms=99))
     with pytest.raises(ValueError, match="late_start_fraction"):
-        OE.OperationalEnvParams(late_start_fraction=-0.1)
+        OE.env_params(P, late_start_fraction=-0.1)
 
 
 def test_params_default_to_v2_and_the_v1_ablation_file_turns_it_off():
@@ -173,3 +173,16 @@ def test_params_default_to_v2_and_the_v1_ablation_file_turns_it_off():
     v1, v2 = e1.model_dump(), e.model_dump()
     assert {k for k in v2 if v1[k] != v2[k]} == {"history_features", "w_unnecessary",
                                                  "late_start_fraction"}
+
+
+def test_env_params_have_one_definition_the_config_model():
+    # the core takes the params' own section: no second set of defaults to drift
+    assert OE.OperationalEnvParams is OperationalEnvConfig
+    assert OE.env_params(P) is P.operational.env
+    ep = OE.env_params(parse_params({}))
+    assert ep == OperationalEnvConfig() and ep.history_features and ep.w_unnecessary == 1.0
+    over = OE.env_params(P, pool_events=8)
+    assert over.pool_events == 8 and over.model_dump() == {**P.operational.env.model_dump(),
+                                                           "pool_events": 8}
+    with pytest.raises(ConfigError, match=r"operational\.env\.no_such_key: unknown key"):
+        OE.env_params(P, no_such_key=1)

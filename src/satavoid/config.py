@@ -650,16 +650,22 @@ class DQNConfig(_DQNHyper):
     max_episode_steps: PosInt | None = None
 
 
+# every training stage's warning times (steps before TCA the threat is placed): wider than
+# the eval splits' (scenario.collision.ttc_steps, the paper's 18-22), so that PPO is
+# trained for the short warnings too (issue 18, docs/robustness.md)
+TRAINING_TTC_STEPS = (4, 22)
+
+
 class TrainingConfig(_Model):
     # the paper's three stages; the last at the eval debris radius (50 m; the paper: 100 m,
     # params-paper-recipe.yaml): a gated policy sizes its dodge for the radius it trains on
     curriculum: tuple[CurriculumStage, ...] = (
         CurriculumStage(name="basic", steps=250_000, collision_probability=0.4,
-                        debris_radius_m=25.0, ttc_steps=(4, 22)),
+                        debris_radius_m=25.0, ttc_steps=TRAINING_TTC_STEPS),
         CurriculumStage(name="intermediate", steps=350_000, collision_probability=0.6,
-                        debris_radius_m=50.0, ttc_steps=(4, 22)),
+                        debris_radius_m=50.0, ttc_steps=TRAINING_TTC_STEPS),
         CurriculumStage(name="advanced", steps=400_000, collision_probability=1.0,
-                        debris_radius_m=50.0, ttc_steps=(4, 22)),
+                        debris_radius_m=50.0, ttc_steps=TRAINING_TTC_STEPS),
     )
     eval_every_steps: PosInt = 20_000
     # the learner sees reward * reward_scale (returns of O(1e3) leave PPO's value head with
@@ -746,25 +752,30 @@ class ThrusterConfig(_Model):
 
 class OperationalEnvConfig(_Model):
     """The operational env for learned controllers (satavoid.operational.env): actions,
-    reward coefficients, the training event stream."""
+    reward coefficients, the training event stream. The one definition: the env's core
+    takes an instance of this model (`operational.env.env_params`)."""
 
     seed: Seed = 4005  # training stream (the evaluation uses operational.seed)
     dv_max_mps: PosFloat = 0.002  # per RTN component and decision (rule burns 0.1-0.5 mm/s)
-    deadband: Annotated[Float, Field(ge=0, lt=1)] = 0.005  # |a| below it: no burn
-    fuel_budget_kg: PosFloat = 0.1
+    deadband: Annotated[Float, Field(ge=0, lt=1)] = 0.005  # |a|_2 below it: no burn
+    fuel_budget_kg: PosFloat = 0.1  # the fuel_left feature; burns beyond it are cut
     w_risk: NonNegFloat = 1.0  # per decade of final Pc above 10^risk_log10_floor
-    risk_log10_floor: Float = -4.3
-    w_missed: NonNegFloat = 50.0  # final Pc above operational's action threshold
-    w_dv_per_cmps: NonNegFloat = 30.0
-    w_manoeuvre: NonNegFloat = 0.1
-    w_collision: NonNegFloat = 0.0
-    w_box: NonNegFloat = 10.0
+    risk_log10_floor: Float = -4.3  # log10(pc_target): no risk cost below it
+    w_missed: NonNegFloat = 50.0  # final Pc above operational.pc_threshold (a missed event)
+    w_dv_per_cmps: NonNegFloat = 30.0  # per cm/s of delta-v
+    w_manoeuvre: NonNegFloat = 0.1  # per burn
+    w_collision: NonNegFloat = 0.0  # true collision (linear model: true miss < hbr)
+    w_box: NonNegFloat = 10.0  # predicted end offset outside the box
     pool_events: PosInt | None = None  # None: fresh events; n: the stream cycles over n
     # the observation also holds the fused-history features (env.HISTORY_FEATURES)
     history_features: Bool = True
-    w_unnecessary: NonNegFloat = 1.0  # a manoeuvre on an event not needing one (final CDM)
-    # training: fraction of the rounds replaying recent events that are above the threshold
-    # at one of the last late_start_cdms CDMs, from there (env.OperationalVecEnv)
+    # reward: per manoeuvre on an event whose final CDM without any burn is below
+    # operational.pc_threshold (an unnecessary manoeuvre, the operational metric)
+    w_unnecessary: NonNegFloat = 1.0
+    # training (env.OperationalVecEnv): this fraction of the rounds of n_envs episodes
+    # replays recent events that are above operational.pc_threshold at a late CDM k0 (drawn
+    # from the last late_start_cdms) without any burn, from k0 on with no burn made: the
+    # rare late high-Pc decisions are seen often enough to be learned
     late_start_fraction: Annotated[Float, Field(ge=0, lt=1)] = 0.2
     late_start_cdms: PosInt = 3
 
@@ -788,6 +799,8 @@ class OperationalPPOConfig(_Model):
     net_arch: tuple[PosInt, ...] = (64, 64)
     seed: Seed = 1
     log_every_steps: PosInt = 10_000
+    # checkpoint selection (operational.train): None, the model at the end of training
+    select_every_steps: PosInt | None = None
 
 
 class OperationalDQNConfig(_DQNHyper):
@@ -799,6 +812,10 @@ class OperationalDQNConfig(_DQNHyper):
     exploration_final_eps: Prob = 0.01
     max_grad_norm: PosFloat = 10.0
     seed: Seed = 1
+    # checkpoint selection (operational.train): every this many steps and at the end, the
+    # policy flies the validation events; the model kept is the best of these checkpoints
+    # (more than total_timesteps: the final model only, validated)
+    select_every_steps: PosInt | None = 100_000
 
 
 class OperationalLearnedConfig(_Model):
@@ -819,6 +836,11 @@ class OperationalLearnedConfig(_Model):
     train_nominal_miss_sigma_max: PosFloat | None = 3.0
     controllers: tuple[Literal["ppo", "dqn"], ...] = ("ppo", "dqn")
     seeds: tuple[Seed, ...] = (1, 2, 3, 4, 5)  # `satavoid operational-seeds`
+    # checkpoint selection (<algo>.select_every_steps): the validation events, a stream of
+    # their own (neither operational.seed's evaluation events nor operational.env.seed's
+    # training ones), drawn as the evaluation's (operational.nominal_miss_sigma_max)
+    validation_seed: Seed = 4006
+    validation_events: PosInt = 10_000
     ppo: OperationalPPOConfig = OperationalPPOConfig()
     dqn: OperationalDQNConfig = OperationalDQNConfig()
 
@@ -931,6 +953,12 @@ class OperationalConfig(_Model):
             raise _KeyedError("collision_window_h", f"collision_window_h "
                               f"({self.collision_window_h}) exceeds end_after_tca_h "
                               f"({self.end_after_tca_h}) or warning_h ({self.warning_h})")
+        vs = self.learned.validation_seed
+        if vs in (self.seed, self.env.seed):
+            raise _KeyedError("learned.validation_seed", f"validation_seed ({vs}) is the "
+                              "evaluation's (operational.seed) or the training's "
+                              "(operational.env.seed) event stream: checkpoints must be chosen "
+                              "on events of their own")
         return self
 
 
@@ -1327,6 +1355,17 @@ def _format_error(err: ValidationError, source: str) -> str:
                 got = ""  # a model validator's (the input is the model), or said already
         lines.append(f"  {key or '<root>'}: {msg}{got}"[:600])
     return "\n".join(lines)
+
+
+def validate_section(model: type[BaseModel], data: dict[str, Any], prefix: str):
+    """`model` validated from `data` (one section of the params, e.g. operational.env, built
+    in code): ConfigError naming `prefix`.<key> for every bad or unknown key."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        msg = _format_error(err, prefix).splitlines()
+        raise ConfigError("\n".join([msg[0]] + [f"  {prefix}.{x.strip()}" for x in msg[1:]])
+                          ) from None
 
 
 def _yaml_problem(err: yaml.YAMLError, path: Path) -> str:

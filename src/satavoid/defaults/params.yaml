@@ -304,6 +304,10 @@ operational:
     train_nominal_miss_sigma_max: 3.0
     controllers: [ppo, dqn]  # flown by evaluate_operational (models/operational/<c>)
     seeds: [1, 2, 3, 4, 5]  # satavoid operational-seeds
+    # checkpoint selection (<algo>.select_every_steps): the validation events, a stream of
+    # their own (not operational.seed's evaluation events nor the training stream)
+    validation_seed: 4006
+    validation_events: 10000
     ppo:
       action: discrete  # the decision head: discrete (as DQN's) or box
       total_timesteps: 600000
@@ -321,6 +325,7 @@ operational:
       net_arch: [64, 64]
       seed: 1
       log_every_steps: 10000
+      select_every_steps: null  # no checkpoint selection: the final model
     dqn:
       total_timesteps: 600000
       n_envs: 32
@@ -338,6 +343,7 @@ operational:
       net_arch: [64, 64]
       seed: 1
       log_every_steps: 10000
+      select_every_steps: 100000  # keep the best checkpoint on the validation events
   seed: 4004
   events: 10000
   n_threats: [1, 1]  # threats per event, [min, max] drawn per event (max 3)

@@ -20,7 +20,7 @@ Action: a in [-1, 1]^3 (clipped per component), burn = dv_max_mps * a in RTN; a 
 0.03 N s on 3 t). A burn larger than the fuel left is scaled down to it (rocket equation).
 
 Observation: see `FEATURES` (latest CDM only, plus what the agent did so far).
-Reward: see `OperationalEnvParams` and `OperationalCore.step`.
+Reward: see `satavoid.config.OperationalEnvConfig` and `OperationalCore.step`.
 
 Several threats (`operational.n_threats`): the observation keeps its 21 features and
 describes the top threat, the active threat with the highest current Pc (latest CDM, burns
@@ -33,8 +33,6 @@ bit.
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import gymnasium as gym
@@ -44,6 +42,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from satavoid.astro import constants as AC
 from satavoid.astro import dynamics as D
+from satavoid.config import OperationalEnvConfig, validate_section
 from satavoid.env.vec_env import SatAvoidVecEnv
 from satavoid.operational import evaluate as E
 from satavoid.operational import scenario as S
@@ -93,66 +92,21 @@ HISTORY_FEATURES = (
 )
 
 
-@dataclass(frozen=True)
-class OperationalEnvParams:
-    """Env / reward coefficients; proposed params keys `operational.env.<field>`."""
-
-    seed: int = 4005  # default training stream (the evaluation uses operational.seed)
-    dv_max_mps: float = 0.002  # per RTN component and decision (rule burns: 0.1-0.5 mm/s)
-    deadband: float = 0.005  # |a|_2 below this: no burn (minimum impulse bit)
-    fuel_budget_kg: float = 0.1  # fuel_left feature; burns beyond it are cut
-    w_risk: float = 1.0  # per decade of final Pc above 10^risk_log10_floor
-    risk_log10_floor: float = -4.3  # log10(pc_target): no risk cost below it
-    w_missed: float = 50.0  # final Pc > pc_threshold (a missed event)
-    w_dv_per_cmps: float = 30.0  # per cm/s of delta-v
-    w_manoeuvre: float = 0.1  # per burn
-    w_collision: float = 0.0  # true collision (linear model: true miss < hbr)
-    w_box: float = 10.0  # predicted end offset outside the box
-    pool_events: int | None = None  # None: fresh events; n: the stream cycles over n
-    # observation: also the fused-history features (HISTORY_FEATURES)
-    history_features: bool = False
-    # reward: a manoeuvre on an event whose final CDM without any burn is below
-    # operational.pc_threshold (an unnecessary manoeuvre, the operational metric)
-    w_unnecessary: float = 0.0
-    # training (OperationalVecEnv): this fraction of the rounds of n_envs episodes replays
-    # recent events that are above operational.pc_threshold at a late CDM k0 (drawn from the
-    # last late_start_cdms) without any burn, from k0 on with no burn made: the rare
-    # late high-Pc decisions are seen often enough to be learned
-    late_start_fraction: float = 0.0
-    late_start_cdms: int = 3
-
-    def __post_init__(self):
-        for k in ("dv_max_mps", "fuel_budget_kg"):
-            if not getattr(self, k) > 0:
-                raise ValueError(f"operational.env.{k} must be > 0, got {getattr(self, k)}")
-        if not 0 <= self.deadband < 1:
-            raise ValueError(f"operational.env.deadband must be in [0, 1), got {self.deadband}")
-        for k in ("w_risk", "w_missed", "w_dv_per_cmps", "w_manoeuvre", "w_collision", "w_box",
-                  "w_unnecessary"):
-            if getattr(self, k) < 0:
-                raise ValueError(f"operational.env.{k} must be >= 0, got {getattr(self, k)}")
-        if not 0 <= self.late_start_fraction < 1:
-            raise ValueError("operational.env.late_start_fraction must be in [0, 1), got "
-                             f"{self.late_start_fraction}")
-        if self.late_start_cdms < 1:
-            raise ValueError(f"operational.env.late_start_cdms must be >= 1, got "
-                             f"{self.late_start_cdms}")
-        if self.pool_events is not None and self.pool_events < 1:
-            raise ValueError(f"operational.env.pool_events must be >= 1, got {self.pool_events}")
+# The env / reward coefficients are `operational.env` of the params; their one definition
+# (fields, defaults, ranges, what each does) is `satavoid.config.OperationalEnvConfig`.
+OperationalEnvParams = OperationalEnvConfig
 
 
 def env_params(params, **over) -> OperationalEnvParams:
-    """`params.operational.env` when the params carry it, else the defaults; `over`
-    replaces fields."""
+    """`params.operational.env` (the config's defaults when the params carry none); `over`
+    replaces fields, validated as a params file is: ConfigError naming
+    operational.env.<key> for a bad value or an unknown key."""
     base = getattr(params.operational, "env", None)
-    if base is None:
-        ep = OperationalEnvParams()
-    elif isinstance(base, OperationalEnvParams):
-        ep = base
-    else:
-        d = base.model_dump() if hasattr(base, "model_dump") else dict(base)
-        ep = OperationalEnvParams(**d)
-    return dataclasses.replace(ep, **over) if over else ep
+    ep = OperationalEnvConfig() if base is None else base
+    if not over:
+        return ep
+    return validate_section(OperationalEnvConfig, {**ep.model_dump(), **over},
+                            "operational.env")
 
 
 def features(ep: OperationalEnvParams | None = None) -> tuple:

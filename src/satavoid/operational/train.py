@@ -7,7 +7,11 @@
   its output does (`SPEC_KEYS`); `load_policy` checks them against the params in use and
   raises `ModelSpecError` naming each key that differs;
 - progress.csv: timesteps, mean episode return and length per logging interval;
-- train.json: steps, wall time, seed, the event stream, the params hash.
+- validation.csv (with `operational.learned.<algo>.select_every_steps`): every validated
+  checkpoint's metrics on the validation events and which one model.zip is
+  (`satavoid.operational.selection`), and final.zip, the model at the end of training;
+  without it model.zip is the final model;
+- train.json: steps, seed, the event stream, the params hash, the selected checkpoint.
 An MLflow run (stage `train_operational_<algo>`) logs the progress and the model.
 
 The hyperparameters are `operational.learned.<algo>`; the event stream is
@@ -164,13 +168,49 @@ def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
     env.seed(params.operational.env.seed)
     model = make_model(params, algo, env, seed)
     rows: list[dict] = []
+    every = c.select_every_steps
+    validator = None
+    if every is not None:
+        from satavoid.operational.selection import Validator
+
+        validator = Validator(params, algo)
+    val_rows: list[dict] = []
+    best: dict[str, Any] = {}
+
+    def validate() -> None:
+        from satavoid.operational.selection import rank_key
+
+        tv = time.perf_counter()
+        row = validator(model, model.num_timesteps)
+        val_rows.append(row)
+        if not best or rank_key(row) > rank_key(best["row"]):
+            buf = io.BytesIO()
+            model.save(buf)
+            best.update(row=row, zip=buf.getvalue())
+        print(f"operational {algo} seed {seed}: validation at {row['timesteps']} steps "
+              f"({time.perf_counter() - tv:.0f} s): mean pc_final {row['pc_final_mean']:.3g} "
+              f"(rule {validator.rule_flat['pc_final_mean']:.3g}), missed "
+              f"{100 * row['missed_rate']:.2f} %, unnecessary "
+              f"{100 * row['unnecessary_rate']:.2f} %, delta-v / rule "
+              f"{row['dv_ratio_to_rule']:.3f}, pass {row['pass']}", flush=True)
+        if log_mlflow:
+            import mlflow
+
+            mlflow.log_metrics({f"validation/{k}": float(row[k]) for k in
+                                ("pc_final_mean", "missed_rate", "unnecessary_rate",
+                                 "dv_ratio_to_rule")}, step=row["timesteps"])
 
     class Progress(BaseCallback):
         def __init__(self, bar):
             super().__init__()
             self.bar, self.ret, self.last = bar, [], 0
+            self.next_check = every
 
         def _on_step(self) -> bool:
+            if self.next_check is not None and self.num_timesteps >= self.next_check:
+                validate()
+                while self.next_check <= self.num_timesteps:
+                    self.next_check += every
             for info in self.locals["infos"]:
                 if "episode" in info:
                     self.ret.append(info["episode"]["r"])
@@ -220,17 +260,38 @@ def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
         ctx = contextlib.nullcontext()
     with ctx:
         run()
+        if validator is not None and (not val_rows
+                                      or val_rows[-1]["timesteps"] != model.num_timesteps):
+            validate()  # the final model is always a candidate
         wall = time.perf_counter() - t0
-        buf = io.BytesIO()
-        model.save(buf)
-        atomic_write_bytes(tmp / "model.zip", with_spec(buf.getvalue(),
-                                                        model_spec(params, algo)))
+        if validator is None:
+            buf = io.BytesIO()
+            model.save(buf)
+            chosen = buf.getvalue()
+        else:
+            from satavoid.operational.selection import COLUMNS
+
+            chosen = best["zip"]
+            buf = io.BytesIO()
+            model.save(buf)
+            atomic_write_bytes(tmp / "final.zip", with_spec(buf.getvalue(),
+                                                            model_spec(params, algo)))
+            for r in val_rows:
+                r["selected"] = r is best["row"]
+            write_csv(tmp / "validation.csv", COLUMNS, val_rows)
+        atomic_write_bytes(tmp / "model.zip", with_spec(chosen, model_spec(params, algo)))
         write_csv(tmp / "progress.csv", ("timesteps", "ep_rew_mean", "episodes"), rows)
         info = {"algo": algo, "seed": seed, "timesteps": int(model.num_timesteps),
                 "event_stream": int(params.operational.env.seed),
                 "train_nominal_miss_sigma_max":
                     training_params(params).operational.nominal_miss_sigma_max,
                 "params_hash": params.hash(), "n_envs": c.n_envs}
+        if validator is not None:
+            learned = params.operational.learned
+            info.update(selected_timesteps=best["row"]["timesteps"],
+                        selected_passes_on_validation=bool(best["row"]["pass"]),
+                        validation_stream=int(learned.validation_seed),
+                        validation_events=int(learned.validation_events))
         atomic_write_json(tmp / "train.json", info)  # no wall time: reproducible bytes
         replace_path(tmp, out)
         if log_mlflow:
