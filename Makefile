@@ -16,8 +16,12 @@ $(STAMP): pyproject.toml requirements.lock
 
 venv: $(STAMP)
 
+# the whole DAG, independent stages at the same time (satavoid repro: `dvc repro` of each
+# stage, JOBS at once; the same outputs and dvc.lock as a plain `dvc repro`)
+JOBS ?= $(shell nproc)
+
 repro: $(STAMP)
-	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/dvc repro
+	PATH="$(abspath $(BIN)):$$PATH" $(BIN)/satavoid repro --jobs $(JOBS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

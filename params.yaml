@@ -390,11 +390,11 @@ robustness:  # satavoid evaluate-robustness (docs/robustness.md)
       description: the trained distribution (reference)
       overrides: {}
     short_warning:
-      description: the threat arrives much earlier than in training
+      description: "a short warning, TCA 6-9 control steps ahead (eval episodes 18-22, training draws 4-22)"
       overrides:
         scenario.collision.ttc_steps: [6, 9]
     long_warning:
-      description: the threat arrives much later than in training
+      description: "a long warning, TCA 60-90 control steps ahead, beyond the trained 4-22"
       overrides:
         scenario.collision.ttc_steps: [60, 90]
     two_three_threats:

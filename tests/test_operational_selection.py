@@ -19,9 +19,11 @@ from satavoid.sweep.trial import weights_sha256
 N = 40
 SMALL = {"ppo": {"total_timesteps": 1344, "n_envs": 4, "rollout_episodes": 2, "batch_size": 84,
                  "n_epochs": 2},
-         "dqn": {"total_timesteps": 1200, "n_envs": 4, "learning_starts": 200,
+         "dqn": {"total_timesteps": 1208, "n_envs": 4, "learning_starts": 200,
                  "buffer_size": 2000}}
-EVERY = {"ppo": 504, "dqn": 400}
+# DQN: 1208 = 4 x 302 is reached inside a rollout of 16 steps (the run ends at 1216), the
+# case where the last periodic check would have repeated the final model's
+EVERY = {"ppo": 504, "dqn": 302}
 
 
 def _params(algo: str, every):
@@ -59,9 +61,12 @@ def test_every_checkpoint_is_validated_and_the_best_is_kept(runs):
     rows = _rows(root / "sel" / "validation.csv")
     steps = [int(r["timesteps"]) for r in rows]
     total = info["timesteps"]
-    every = EVERY[algo]
-    # at the first step past each multiple of every, and the final model
-    assert steps[-1] == total and len(steps) == total // every + (total % every > 0)
+    every, configured = EVERY[algo], SMALL[algo]["total_timesteps"]
+    # at the first step past each multiple of every below the configured total, and the
+    # final model (once, also when SB3's last rollout ends past that total)
+    assert steps[-1] == total >= configured
+    assert len(steps) == -(-configured // every)
+    assert all(s < configured for s in steps[:-1])
     assert all(b > a for a, b in zip(steps, steps[1:]))
     parsed = [{"timesteps": int(r["timesteps"]), "pass": r["pass"] == "True",
                "pc_final_mean": float(r["pc_final_mean"]),

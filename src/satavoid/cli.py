@@ -43,7 +43,8 @@ from satavoid import __version__
 
 PROG = "satavoid"
 # modules that call `register` at import (e.g. "satavoid.sweep.cli"); imported by main()
-EXTENSION_MODULES: tuple[str, ...] = ("satavoid.evaluation.robustness", "satavoid.sweep.cli")
+EXTENSION_MODULES: tuple[str, ...] = ("satavoid.evaluation.robustness", "satavoid.sweep.cli",
+                                      "satavoid.repro")
 PARAMS_HELP = ("params file (default: ./params.yaml, else the source checkout's params.yaml, "
                "else the defaults packaged with satavoid)")
 

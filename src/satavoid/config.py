@@ -1092,10 +1092,11 @@ class RobustnessConfig(_Model):
     variants: dict[str, RobustnessVariant] = Field(default_factory=lambda: {
         "nominal": RobustnessVariant(description="the trained distribution (reference)"),
         "short_warning": RobustnessVariant(
-            description="the threat arrives much earlier than in training",
+            description="a short warning, TCA 6-9 control steps ahead (eval episodes 18-22, "
+                        "training draws 4-22)",
             overrides={"scenario.collision.ttc_steps": [6, 9]}),
         "long_warning": RobustnessVariant(
-            description="the threat arrives much later than in training",
+            description="a long warning, TCA 60-90 control steps ahead, beyond the trained 4-22",
             overrides={"scenario.collision.ttc_steps": [60, 90]}),
         "two_three_threats": RobustnessVariant(
             description="two or three collision-course objects",

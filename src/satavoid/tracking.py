@@ -151,6 +151,24 @@ def configure_client(params: Params) -> None:
 NEW_SQLITE_STORE_S = 60.0
 
 
+@contextlib.contextmanager
+def _folder_lock(folder: Path | None) -> Iterator[None]:
+    """An exclusive flock on `folder` (None: no lock). Stages that `satavoid repro` runs at
+    the same time probe a local sqlite store one after another: the first creates its
+    schema, the others find it made (two schema creations at once collide)."""
+    if folder is None or not folder.is_dir():
+        yield
+        return
+    import fcntl
+
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def check_tracking(params: Params) -> str:
     """Check that the tracking store answers and can be written, within
     tracking.timeout_s (a new local sqlite store: at least NEW_SQLITE_STORE_S, its schema is
@@ -167,9 +185,10 @@ def check_tracking(params: Params) -> str:
     if problem is None:
         wait = max(0.5, t - (time.monotonic() - t0))
         db = _sqlite_path(uri) if scheme == "sqlite" else None
-        if db is not None and not db.is_file():
-            wait = max(wait, NEW_SQLITE_STORE_S)  # its first use creates the schema
-        problem = _probe(uri, wait)
+        with _folder_lock(db.parent if db is not None else None):
+            if db is not None and not db.is_file():
+                wait = max(wait, NEW_SQLITE_STORE_S)  # its first use creates the schema
+            problem = _probe(uri, wait)
     if problem is not None:
         raise TrackingError(
             f"MLflow tracking store {uri} (from {_where(params)}) is not usable: {problem}. "
@@ -316,8 +335,11 @@ def start_run(params: Params, stage: str, run_name: str | None = None) -> Iterat
     import mlflow
 
     configure_client(params)
-    mlflow.set_tracking_uri(tracking_uri(params))
-    set_experiment(params)
+    uri = tracking_uri(params)
+    mlflow.set_tracking_uri(uri)
+    db = _sqlite_path(uri) if urllib.parse.urlparse(uri).scheme == "sqlite" else None
+    with _folder_lock(db.parent if db is not None else None):  # first use: the schema
+        set_experiment(params)
     fail_stale_runs(params, stage)
     tags = {
         "git_commit": git_commit(),

@@ -184,18 +184,27 @@ def _subset(ev, rows):
     return type(ev)(**kw)
 
 
+def chunks(cfg, n_events: int | None = None, fm=None):
+    """The generated events 0 .. n_events - 1 (default cfg.events), cfg.chunk_events at a
+    time (a generator: one chunk in memory at a time)."""
+    n_events = cfg.events if n_events is None else int(n_events)
+    for i0 in range(0, n_events, cfg.chunk_events):
+        yield S.generate(cfg, np.arange(i0, min(n_events, i0 + cfg.chunk_events)), fm)
+
+
 def evaluate(cfg, n_events: int | None = None, controllers=CLASSICAL, fm=None, *,
-             keep_dv: bool = False, progress=None, learned=None):
+             keep_dv: bool = False, progress=None, learned=None, events=None):
     """Records {controller: {field: (N,) array}} over events 0 .. n_events - 1.
 
     keep_dv: also keep each controller's burns per CDM time as field "dv_cdm_mps"
     (N, K, 3) (the decision-time figure and the sample events need them). progress: an
     object with update(n) (e.g. tqdm), told the number of events of each finished chunk.
-    learned: as `evaluate_chunk`."""
-    n_events = cfg.events if n_events is None else int(n_events)
+    learned: as `evaluate_chunk`. events: already generated chunks to fly instead of
+    `chunks(cfg, n_events, fm)` (checkpoint validation keeps its events in memory)."""
+    if events is not None and n_events is not None:
+        raise ValueError("evaluate: give n_events or events, not both")
     acc: dict[str, dict[str, list]] = {c: {} for c in controllers}
-    for i0 in range(0, n_events, cfg.chunk_events):
-        ev = S.generate(cfg, np.arange(i0, min(n_events, i0 + cfg.chunk_events)), fm)
+    for ev in chunks(cfg, n_events, fm) if events is None else events:
         for c, rec in evaluate_chunk(ev, cfg, controllers, fm, learned).items():
             for k, v in rec.items():
                 if k == "dv_rows":

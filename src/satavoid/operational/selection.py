@@ -24,10 +24,7 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from satavoid.operational import evaluate as E
-from satavoid.operational import scenario as S
 from satavoid.operational.seeds import beats_rule, flat_metrics
 
 COLUMNS = ("timesteps", "pc_final_mean", "missed_rate", "unnecessary_rate", "manoeuvre_rate",
@@ -53,20 +50,15 @@ class Validator:
     def __init__(self, params, algo: str, fm=None):
         self.params, self.algo, self.fm = params, algo, fm
         self.cfg = validation_config(params)
-        n, step = self.cfg.events, self.cfg.chunk_events
-        self.chunks = [S.generate(self.cfg, np.arange(i, min(n, i + step)), fm)
-                       for i in range(0, n, step)]
+        self.chunks = list(E.chunks(self.cfg, fm=fm))
         self.rule = self._metrics("rule_based", None)
         self.rule_flat = flat_metrics(self.rule, self.rule)
 
     def _metrics(self, name: str, burns) -> dict:
-        acc: dict[str, list] = {}
         learned = {} if burns is None else {name: burns}
-        for ev in self.chunks:
-            for k, v in E.evaluate_chunk(ev, self.cfg, (name,), self.fm, learned)[name].items():
-                acc.setdefault(k, []).append(v)
-        rec = {k: np.concatenate(v) for k, v in acc.items() if k != "dv_rows"}
-        return E.metrics({name: rec}, self.cfg, self.cfg.seed)[name]
+        rec = E.evaluate(self.cfg, controllers=(name,), fm=self.fm, learned=learned,
+                         events=self.chunks)
+        return E.metrics(rec, self.cfg, self.cfg.seed)[name]
 
     def __call__(self, model, timesteps: int) -> dict[str, Any]:
         from satavoid.operational.train import policy_burns

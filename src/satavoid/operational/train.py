@@ -150,11 +150,18 @@ def make_model(params, algo: str, env, seed: int):
                policy_kwargs={"net_arch": arch}, seed=seed, device="cpu", verbose=0)
 
 
+def _zip_bytes(model) -> bytes:
+    """The SB3 zip of `model` as bytes (model.save into memory)."""
+    import io
+
+    buf = io.BytesIO()
+    model.save(buf)
+    return buf.getvalue()
+
+
 def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
           log_mlflow: bool = True, progress: bool = True) -> dict[str, Any]:
     """Train `algo` on the operational decision env; outputs as the module docstring says."""
-    import io
-
     from stable_baselines3.common.callbacks import BaseCallback
 
     from satavoid.determinism import deterministic_torch
@@ -184,9 +191,7 @@ def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
         row = validator(model, model.num_timesteps)
         val_rows.append(row)
         if not best or rank_key(row) > rank_key(best["row"]):
-            buf = io.BytesIO()
-            model.save(buf)
-            best.update(row=row, zip=buf.getvalue())
+            best.update(row=row, zip=_zip_bytes(model))
         print(f"operational {algo} seed {seed}: validation at {row['timesteps']} steps "
               f"({time.perf_counter() - tv:.0f} s): mean pc_final {row['pc_final_mean']:.3g} "
               f"(rule {validator.rule_flat['pc_final_mean']:.3g}), missed "
@@ -207,7 +212,10 @@ def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
             self.next_check = every
 
         def _on_step(self) -> bool:
-            if self.next_check is not None and self.num_timesteps >= self.next_check:
+            # at or past total_timesteps (inside SB3's last rollout) the final model, one
+            # update later, is validated after learn() instead
+            if (self.next_check is not None and self.num_timesteps >= self.next_check
+                    and self.num_timesteps < c.total_timesteps):
                 validate()
                 while self.next_check <= self.num_timesteps:
                     self.next_check += every
@@ -265,16 +273,12 @@ def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
             validate()  # the final model is always a candidate
         wall = time.perf_counter() - t0
         if validator is None:
-            buf = io.BytesIO()
-            model.save(buf)
-            chosen = buf.getvalue()
+            chosen = _zip_bytes(model)
         else:
             from satavoid.operational.selection import COLUMNS
 
             chosen = best["zip"]
-            buf = io.BytesIO()
-            model.save(buf)
-            atomic_write_bytes(tmp / "final.zip", with_spec(buf.getvalue(),
+            atomic_write_bytes(tmp / "final.zip", with_spec(_zip_bytes(model),
                                                             model_spec(params, algo)))
             for r in val_rows:
                 r["selected"] = r is best["row"]
