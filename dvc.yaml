@@ -3,7 +3,8 @@
 # change. Fetch fresh CelesTrak data on purpose with `dvc repro -f fetch_tle`.
 stages:
   fetch_tle:
-    meta: {minutes: 1}  # satavoid repro's scheduling estimate
+    meta: {minutes: 1}  # satavoid repro's scheduling estimate: minutes of this stage two
+    # at a time on the 2-core machine (the 2026-12-24 make repro; only the ratios matter)
     cmd: python pipeline/fetch_tle.py
     deps:
       - pipeline/fetch_tle.py
@@ -19,7 +20,7 @@ stages:
           persist: true  # keeps the 2-hour CelesTrak no-refetch rule working under dvc repro
 
   build_blueprints:
-    meta: {minutes: 2}  # satavoid repro's scheduling estimate
+    meta: {minutes: 1}  # satavoid repro's scheduling estimate
     cmd: python pipeline/build_blueprints.py
     deps:
       - pipeline/build_blueprints.py
@@ -40,7 +41,7 @@ stages:
       - data/blueprints
 
   train_ppo:
-    meta: {minutes: 13}  # satavoid repro's scheduling estimate
+    meta: {minutes: 43}  # satavoid repro's scheduling estimate
     cmd: python pipeline/train_ppo.py
     deps:
       - pipeline/train_ppo.py
@@ -78,7 +79,7 @@ stages:
       - models/ppo
 
   train_dqn:
-    meta: {minutes: 4}  # satavoid repro's scheduling estimate
+    meta: {minutes: 13}  # satavoid repro's scheduling estimate
     cmd: python pipeline/train_dqn.py
     deps:
       - pipeline/train_dqn.py
@@ -115,7 +116,7 @@ stages:
       - models/dqn
 
   evaluate:
-    meta: {minutes: 4}  # satavoid repro's scheduling estimate
+    meta: {minutes: 15}  # satavoid repro's scheduling estimate
     cmd: python pipeline/evaluate.py
     deps:
       - pipeline/evaluate.py
@@ -193,7 +194,7 @@ stages:
   # PPO and DQN learn when to manoeuvre and how hard (the decision head), the rule's
   # solver computes the burn
   train_operational_ppo:
-    meta: {minutes: 23}  # satavoid repro's scheduling estimate
+    meta: {minutes: 33}  # satavoid repro's scheduling estimate
     cmd: python pipeline/train_operational.py ppo
     deps: &operational_train_deps
       - pipeline/train_operational.py
@@ -214,7 +215,7 @@ stages:
       - models/operational/ppo
 
   train_operational_dqn:
-    meta: {minutes: 28}  # satavoid repro's scheduling estimate
+    meta: {minutes: 42}  # satavoid repro's scheduling estimate
     cmd: python pipeline/train_operational.py dqn
     deps: *operational_train_deps
     params: *operational_train_params
@@ -222,7 +223,7 @@ stages:
       - models/operational/dqn
 
   evaluate_operational:
-    meta: {minutes: 3}  # satavoid repro's scheduling estimate
+    meta: {minutes: 7}  # satavoid repro's scheduling estimate
     cmd: python pipeline/evaluate_operational.py
     deps:
       - pipeline/evaluate_operational.py
@@ -260,7 +261,7 @@ stages:
   # robustness suite (docs/robustness.md): every controller on scenario variants the agents
   # were not trained on (seeded blueprints generated on the fly, not stored)
   evaluate_robustness:
-    meta: {minutes: 8}  # satavoid repro's scheduling estimate
+    meta: {minutes: 21}  # satavoid repro's scheduling estimate
     cmd: python pipeline/evaluate_robustness.py
     deps:
       - pipeline/evaluate_robustness.py

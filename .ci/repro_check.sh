@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Runs the small-profile DAG twice from scratch (fresh clones, no run cache) and checks that
-# metrics.json, the blueprints and the telemetry contents are identical, and that
-# `dvc status` is clean afterwards (dvc.yaml and the code agree).
+# Runs the small-profile DAG twice from scratch (fresh clones, no run cache), run a with
+# `dvc repro` (stage by stage) and run b with `satavoid repro --jobs 2` (make repro's
+# scheduler: independent stages at once), and checks that metrics.json, the blueprints and
+# the telemetry contents are identical, and that `dvc status` is clean afterwards (dvc.yaml
+# and the code agree).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 work=$(mktemp -d)
@@ -16,8 +18,13 @@ smoke_run() {  # one smoke DAG run from a fresh clone into $work/$1
   python pipeline/apply_profile.py params-smoke.yaml --set "tle.snapshot_dir=$snapshot"
   export MLFLOW_TRACKING_URI="sqlite:///$work/$run/mlflow.db"
   t0=$(date +%s)
-  dvc repro --force --no-run-cache
-  echo "   run $run: dvc repro took $(( $(date +%s) - t0 )) s"
+  if [ "$run" = b ]; then  # the scheduler of `make repro`: independent stages at once
+    satavoid repro --jobs 2 --force --no-run-cache
+    echo "   run $run: satavoid repro --jobs 2 took $(( $(date +%s) - t0 )) s"
+  else
+    dvc repro --force --no-run-cache
+    echo "   run $run: dvc repro took $(( $(date +%s) - t0 )) s"
+  fi
   dvc status
   if ! dvc status --quiet; then echo "FAIL: dvc status not clean after repro"; return 1; fi
 }

@@ -63,3 +63,20 @@ def test_summary_mean_worst_seed_and_markdown():
     assert out["algorithms"]["dqn"]["pass_all_seeds"] is False
     md = SD.markdown(out, {"events": 100, "seed": 4004, "seeds": [1, 2, 3]})
     assert "| 2 | 0.0004 |" in md and "All seeds pass: **False**" in md
+
+
+def test_a_study_of_other_params_is_not_overwritten(tmp_path):
+    import json
+
+    import pytest
+
+    from satavoid.operational.seeds import StudyOutError, check_out
+
+    check_out(tmp_path, "abc")  # nothing there: fine
+    (tmp_path / "summary.json").write_text(json.dumps({"info": {"params_hash": "abc"}}))
+    check_out(tmp_path, "abc")  # the same params: a re-run may replace it
+    with pytest.raises(StudyOutError, match="params hash abc; this run def"):
+        check_out(tmp_path, "def")
+    (tmp_path / "summary.json").write_text("not json")
+    with pytest.raises(StudyOutError, match="params hash None"):
+        check_out(tmp_path, "def")

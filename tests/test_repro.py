@@ -70,15 +70,39 @@ def test_every_stage_runs_once_after_its_upstream_and_at_most_jobs_at_once():
     assert max(b for _, b in sim1.spans.values()) == sum(MIN.values())  # serial: the sum
 
 
-def test_critical_path_first_gives_the_short_makespan():
-    """Longest path first starts both operational trainings at once; dvc.yaml order
-    (fetch first) would leave the 28-min training for last (makespan 55 instead of 47)."""
+def test_the_plan_beats_critical_path_first_on_the_repository_dag():
+    """Critical path first starts both operational trainings at once and leaves the paper
+    branch's serial chain (fetch -> bp -> ppo -> robust) for last: 47 min on these
+    estimates. The plan starts that chain beside the longer training: 44 min."""
     dag = _dag(EDGES, MIN)
-    assert dag.priority()["op_dqn"] == 31 and dag.priority()["fetch"] == 24
+    prio = dag.priority()
+    assert prio["op_dqn"] == 31 and prio["fetch"] == 24
+    cp = sorted(dag.order, key=lambda s: -prio[s])
+    assert dag.makespan(2, cp) == 47
+    plan = dag.plan(2)
+    assert sorted(plan) == sorted(dag.order) and dag.makespan(2, plan) == 44
     sim = SimClock(MIN)
-    sim.run(dag, 2)
-    assert sim.spans["op_dqn"][0] == 0 and sim.spans["op_ppo"][0] == 0
-    assert max(b for _, b in sim.spans.values()) == pytest.approx(47, abs=0.5)
+    sim.run(dag, 2)  # the scheduler follows the plan
+    assert sim.spans["op_dqn"][0] == 0 and sim.spans["fetch"][0] == 0
+    assert max(b for _, b in sim.spans.values()) == pytest.approx(44, abs=0.5)
+    assert dag.plan(1) == tuple(cp)  # one at a time: any topological order takes the sum
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_plan_is_the_shortest_list_schedule(seed):
+    """On random 6-stage DAGs the plan's makespan is the minimum over all 720 start
+    orders (every non-delay schedule is the list schedule of its start order)."""
+    import itertools
+    import random
+
+    rng = random.Random(seed)
+    names = [f"s{i}" for i in range(6)]
+    edges = {n: tuple(u for u in names[:i] if rng.random() < 0.35)
+             for i, n in enumerate(names)}
+    dag = _dag(edges, {n: rng.randint(1, 9) for n in names})
+    jobs = rng.choice([2, 3])
+    best = min(dag.makespan(jobs, p) for p in itertools.permutations(names))
+    assert dag.makespan(jobs, dag.plan(jobs)) == best
 
 
 def test_a_failure_starts_nothing_new_but_lets_the_running_stages_finish():
@@ -86,11 +110,11 @@ def test_a_failure_starts_nothing_new_but_lets_the_running_stages_finish():
     sim = SimClock(MIN, status={"bp": 2})
     done = sim.run(dag, 2)
     assert done["bp"].status == 2
-    # op_dqn was running when bp failed (at 26) and is not cut short; op_eval, which
-    # needs it, does not start after the failure
+    # op_dqn was running when bp failed (at 3) and is not cut short; op_ppo, ready but
+    # not started then, and everything downstream do not start after the failure
+    assert sim.spans["bp"][1] == 3
     assert done["op_dqn"].status == 0 and done["op_dqn"].wall_s == 28
-    assert done["op_ppo"].status == 0
-    assert not {"ppo", "dqn", "eval", "report", "robust", "op_eval"} & set(done)
+    assert not {"op_ppo", "ppo", "dqn", "eval", "report", "robust", "op_eval"} & set(done)
 
 
 def test_closure_and_errors():
@@ -180,8 +204,15 @@ def test_the_repository_dag_has_an_estimate_for_every_stage():
     assert set(dag.order) >= {"train_operational_dqn", "evaluate_robustness"}
     assert text.count("meta: {minutes:") == len(dag.order)
     prio = dag.priority()
-    # the two operational trainings are the longest paths: they start first
-    assert sorted(prio, key=prio.get)[-2:] == ["train_operational_ppo", "train_operational_dqn"]
+    # on the measured minutes the paper chain (fetch -> blueprints -> PPO -> robustness)
+    # is the longest path: it starts at once, beside the longer operational training
+    cp = sorted(dag.order, key=lambda s: -prio[s])
+    assert cp[0] == "fetch_tle"
+    assert dag.makespan(2, dag.plan(2)) <= dag.makespan(2, cp)
+    sim = SimClock(dag.minutes)
+    sim.run(dag, 2)
+    assert {s for s, (t0, _) in sim.spans.items() if t0 == 0} == {"fetch_tle",
+                                                                   "train_operational_dqn"}
 
 
 def test_cli_rejects_zero_jobs(capsys):
@@ -190,3 +221,29 @@ def test_cli_rejects_zero_jobs(capsys):
     assert main(["repro", "--jobs", "0"]) == 2
     assert "--jobs must be >= 1" in capsys.readouterr().err
 
+
+
+def test_stages_at_once_share_a_new_sqlite_store(tmp_path):
+    """Three processes that start tracking at the same instant on a store that does not
+    exist yet (the first stages `satavoid repro` starts on a fresh clone): each creates its
+    run, none trips over another's schema creation."""
+    import os
+    import time
+
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    go = time.time() + 8.0  # past every process's imports
+    code = ("import sys, time; import mlflow; from satavoid.config import load_params; "
+            "from satavoid.tracking import check_tracking, start_run; p = load_params(); "
+            "time.sleep(max(0.0, float(sys.argv[1]) - time.time())); check_tracking(p)\n"
+            "with start_run(p, 'stage' + sys.argv[2]):\n    mlflow.log_metric('m', 1.0)")
+    env = {**os.environ, "MLFLOW_TRACKING_URI": uri}
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(go), str(i)], env=env,
+                              cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+             for i in range(3)]
+    outs = [p.communicate(timeout=300)[0].decode(errors="replace") for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0], "\n".join(outs)
+    from mlflow import MlflowClient
+
+    client = MlflowClient(tracking_uri=uri)
+    runs = [r for e in client.search_experiments() for r in client.search_runs([e.experiment_id])]
+    assert sorted(r.data.tags["stage"] for r in runs) == ["stage0", "stage1", "stage2"]

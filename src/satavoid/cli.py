@@ -375,6 +375,8 @@ def _operational_seeds_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--out", default=None, help="summary folder (default: "
                     "reports/operational-seeds)")
     ap.add_argument("--jobs", type=int, default=1, help="trainings run at once")
+    ap.add_argument("--overwrite", action="store_true", help="replace a study of other "
+                    "params in --out (by default that is an error)")
 
 
 register(Subcommand("operational-seeds", "the learned operational controllers over several "

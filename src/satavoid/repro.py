@@ -14,10 +14,14 @@ for it instead of failing). This is the scheduler for that:
   depends on has finished here, at most `jobs` at a time; DVC itself decides whether the
   stage changed (an unchanged one is skipped in a second or two), runs it and writes its
   dvc.lock entry, exactly as under `dvc repro`;
-- among the ready stages the one with the longest estimated path to the end of the DAG
-  starts first (critical path first; estimates in minutes from each stage's
-  `meta: {minutes: N}` in dvc.yaml, 1 where missing): the scheduling changes only when
-  stages run, never what they compute;
+- the order of start is planned on estimates, in minutes, from each stage's
+  `meta: {minutes: N}` in dvc.yaml (1 where missing): the start order of the shortest
+  schedule on them (`Dag.plan`: a search over which ready stages fill the free cores,
+  from critical path first, the longest estimated path to the end of the DAG). On this
+  repository's DAG critical path first would start both operational trainings at once
+  and leave the paper branch's serial chain for last; the plan starts the paper chain
+  beside the longer training. The plan changes only when stages run, never what they
+  compute;
 - each stage's output goes to `<log_dir>/<stage>.log` (two stages' progress bars on one
   terminal would interleave); a line per start and end is printed, and at the end a table
   of the stages' wall times;
@@ -36,6 +40,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import os
 import subprocess
 import sys
@@ -44,6 +49,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 DEFAULT_MINUTES = 1.0
+PLAN_MAX_STAGES = 16  # exhaustive start-order search up to this many stages
+PLAN_MAX_NODES = 200_000  # ... and this many search nodes (then the best found)
 
 
 class ReproError(RuntimeError):
@@ -94,6 +101,64 @@ class Dag:
 
         return {s: longest(s) for s in self.order}
 
+    def makespan(self, jobs: int, order: Sequence[str]) -> float:
+        """Minutes of the list schedule that starts the ready stages in `order`'s order
+        (at most `jobs` at once, every stage taking its estimate)."""
+        rank = {s: i for i, s in enumerate(order)}
+        t, fin, run = 0.0, set(), {}
+        pend = sorted(self.order, key=rank.__getitem__)
+        while pend or run:
+            for s in [s for s in pend if self.upstream[s] <= fin][:jobs - len(run)]:
+                pend.remove(s)
+                run[s] = t + self.minutes[s]
+            t = min(run.values())
+            for s in [s for s, end in run.items() if end <= t]:
+                fin.add(s)
+                del run[s]
+        return t
+
+    def plan(self, jobs: int) -> tuple[str, ...]:
+        """The start order of the shortest schedule on the estimates: an exhaustive search
+        over which ready stages fill the free slots (branch and bound from the critical-path
+        schedule; up to PLAN_MAX_STAGES stages and PLAN_MAX_NODES nodes, else the best found,
+        never worse than critical path first). The scheduler uses it as its priority list, so a
+        stage that takes longer or shorter than its estimate only shifts the others."""
+        prio = self.priority()
+        cp = tuple(sorted(self.order, key=lambda s: -prio[s]))  # stable: dvc.yaml order
+        if jobs == 1 or len(self.order) > PLAN_MAX_STAGES:
+            return cp
+        cp_rank = {s: i for i, s in enumerate(cp)}
+        best: list = [self.makespan(jobs, cp), cp]
+        nodes = [0]
+
+        def dfs(t: float, fin: frozenset, run: dict, seq: tuple) -> None:
+            nodes[0] += 1
+            if nodes[0] > PLAN_MAX_NODES:  # a wide DAG: keep the best found so far
+                return
+            pend = [s for s in cp if s not in fin and s not in run]
+            bound = max([t + prio[s] for s in pend]
+                        + [end + prio[s] - self.minutes[s] for s, end in run.items()] + [t])
+            if bound >= best[0] - 1e-9:
+                return
+            if not pend and not run:
+                best[0], best[1] = t, seq
+                return
+            ready = [s for s in pend if self.upstream[s] <= fin]
+            free = jobs - len(run)
+            if free > 0 and ready:
+                for pick in itertools.combinations(ready, min(free, len(ready))):
+                    r = dict(run)
+                    for s in pick:
+                        r[s] = t + self.minutes[s]
+                    dfs(t, fin, r, seq + tuple(sorted(pick, key=cp_rank.__getitem__)))
+                return
+            t = min(run.values())
+            ended = frozenset(s for s, end in run.items() if end <= t)
+            dfs(t, fin | ended, {s: e for s, e in run.items() if s not in ended}, seq)
+
+        dfs(0.0, frozenset(), {}, ())
+        return best[1]
+
 
 def _minutes(stage) -> float:
     meta = getattr(stage, "meta", None) or {}
@@ -137,14 +202,13 @@ def schedule(dag: Dag, jobs: int, start: Callable[[str], object],
              sleep: Callable[[float], None] = time.sleep) -> dict[str, Outcome]:
     """Run the stages of `dag`: `start(stage)` launches one and returns a handle, `poll(h)`
     is its exit status or None while it runs. At most `jobs` at once, a stage only after
-    all its upstream stages succeeded, the ready stage with the highest `Dag.priority`
-    first (then dvc.yaml order). After a failure nothing new starts; the running stages
+    all its upstream stages succeeded, the ready stage first that comes first in
+    `Dag.plan(jobs)`. After a failure nothing new starts; the running stages
     are waited for. Returns {stage: Outcome} of the stages that ran (`ran` is filled in by
     the caller's on_event, True by default)."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
-    prio = dag.priority()
-    rank = {s: i for i, s in enumerate(dag.order)}
+    rank = {s: i for i, s in enumerate(dag.plan(jobs))}
     pending = list(dag.order)
     running: dict[str, tuple[object, float]] = {}
     done: dict[str, Outcome] = {}
@@ -153,7 +217,7 @@ def schedule(dag: Dag, jobs: int, start: Callable[[str], object],
         if not failed:
             ready = [s for s in pending
                      if all(u in done and done[u].status == 0 for u in dag.upstream[s])]
-            ready.sort(key=lambda s: (-prio[s], rank[s]))
+            ready.sort(key=rank.__getitem__)
             for s in ready[:max(0, jobs - len(running))]:
                 pending.remove(s)
                 running[s] = (start(s), clock())

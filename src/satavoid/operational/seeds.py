@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
@@ -149,8 +150,27 @@ def markdown(summary: dict, info: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+class StudyOutError(ValueError):
+    """--out holds a study of other params."""
+
+
+def check_out(out: Path, params_hash: str) -> None:
+    """A study in `out` of other params is not overwritten: StudyOutError naming both hashes
+    (the committed studies in reports/ each record the params they ran on)."""
+    f = out / "summary.json"
+    if not f.is_file():
+        return
+    try:
+        old = json.loads(f.read_text())["info"]["params_hash"]
+    except (ValueError, KeyError, TypeError):
+        old = None
+    if old != params_hash:
+        raise StudyOutError(f"operational-seeds: {f} holds a study of other params (params hash "
+                         f"{old}; this run {params_hash}): pass another --out, or --overwrite")
+
+
 def run(params, params_path, seeds, algos, events=None, work=None, out=None, jobs=1,
-        progress=True) -> dict:
+        progress=True, overwrite=False) -> dict:
     from satavoid.operational import evaluate as E
     from satavoid.operational.train import load_policy, policy_burns
 
@@ -158,6 +178,8 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
     n = cfg.events if events is None else int(events)
     work = Path(work) if work else params.path(".cache/operational-seeds")
     out = Path(out) if out else params.path("reports/operational-seeds")
+    if not overwrite:
+        check_out(out, params.hash())  # before hours of training
     jobs_list = [(params_path, a, int(s), str(work / "models" / f"{a}-seed{s}"))
                  for a in algos for s in seeds]
     if jobs > 1:
@@ -212,5 +234,10 @@ def cli_run(args: argparse.Namespace) -> int:
     if bad or not algos or not seeds:
         raise SystemExit(f"operational-seeds: --algos takes ppo,dqn (got {args.algos!r}) and "
                          "at least one seed")
-    run(params, args.params, seeds, algos, args.events, args.work, args.out, args.jobs)
+    try:
+        run(params, args.params, seeds, algos, args.events, args.work, args.out, args.jobs,
+            overwrite=getattr(args, "overwrite", False))
+    except StudyOutError as err:
+        print(err, file=sys.stderr)
+        return 2
     return 0
