@@ -247,3 +247,8 @@ def test_stages_at_once_share_a_new_sqlite_store(tmp_path):
     client = MlflowClient(tracking_uri=uri)
     runs = [r for e in client.search_experiments() for r in client.search_runs([e.experiment_id])]
     assert sorted(r.data.tags["stage"] for r in runs) == ["stage0", "stage1", "stage2"]
+
+
+def test_log_names_of_any_stage_address():
+    assert R._log_name("train_ppo") == "train_ppo.log"
+    assert R._log_name("sub/dvc.yaml:train@1") == "sub_dvc.yaml_train@1.log"

@@ -22,7 +22,8 @@ for it instead of failing). This is the scheduler for that:
   and leave the paper branch's serial chain for last; the plan starts the paper chain
   beside the longer training. The plan changes only when stages run, never what they
   compute;
-- each stage's output goes to `<log_dir>/<stage>.log` (two stages' progress bars on one
+- each stage's output goes to `<log_dir>/<stage>.log` (other characters than letters,
+  digits, `.`, `@`, `-` of a stage's address as `_`) (two stages' progress bars on one
   terminal would interleave); a line per start and end is printed, and at the end a table
   of the stages' wall times;
 - if a stage fails, no new stage starts, the running ones finish (their work is recorded,
@@ -42,6 +43,7 @@ import argparse
 import dataclasses
 import itertools
 import os
+import re
 import subprocess
 import sys
 import time
@@ -253,6 +255,11 @@ def _tail(path: Path, n: int = 40) -> str:
     return "\n".join(lines[-n:])
 
 
+def _log_name(stage: str) -> str:
+    """A file name for a stage address (sub/dvc.yaml:train@1 -> sub_dvc.yaml_train@1.log)."""
+    return re.sub(r"[^\w.@-]", "_", stage) + ".log"
+
+
 def _child_env(jobs: int) -> dict[str, str]:
     env = dict(os.environ)
     if "NUMBA_NUM_THREADS" not in env:
@@ -279,7 +286,7 @@ def run(root: str | Path = ".", targets: Sequence[str] = (), jobs: int | None = 
         return time.strftime("%H:%M:%S")
 
     def start(stage: str) -> subprocess.Popen:
-        f = open(logs / f"{stage}.log", "wb")  # noqa: SIM115 (closed when the child ends)
+        f = open(logs / _log_name(stage), "wb")  # noqa: SIM115 (closed when the child ends)
         cmd = [*dvc, "--wait-for-lock", "repro", "--single-item", *extra, stage]
         p = subprocess.Popen(cmd, cwd=root, env=env, stdout=f, stderr=subprocess.STDOUT,
                              stdin=subprocess.DEVNULL)
@@ -292,7 +299,7 @@ def run(root: str | Path = ".", targets: Sequence[str] = (), jobs: int | None = 
             print(f"[{stamp()}] start {stage} (estimate {dag.minutes[stage]:g} min)",
                   file=out, flush=True)
             return
-        o.ran = SKIP_MARK not in (logs / f"{stage}.log").read_text(errors="replace")
+        o.ran = SKIP_MARK not in (logs / _log_name(stage)).read_text(errors="replace")
         what = (f"ok: {stage} " + ("ran" if o.ran else "unchanged") if o.status == 0
                 else f"FAILED (exit {o.status}): {stage}")
         print(f"[{stamp()}] {what}, {o.wall_s / 60:.1f} min", file=out, flush=True)
@@ -324,8 +331,8 @@ def run(root: str | Path = ".", targets: Sequence[str] = (), jobs: int | None = 
     bad = [o for o in done.values() if o.status != 0]
     if bad:
         for o in bad:
-            print(f"\n-- {o.stage} failed (exit {o.status}); the end of "
-                  f"{logs / (o.stage + '.log')}:\n{_tail(logs / (o.stage + '.log'))}",
+            log = logs / _log_name(o.stage)
+            print(f"\n-- {o.stage} failed (exit {o.status}); the end of {log}:\n{_tail(log)}",
                   file=out, flush=True)
         return 1
     st = subprocess.run([*dvc, "status", "--quiet", *dag.order], cwd=root, env=env,
