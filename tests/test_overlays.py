@@ -9,19 +9,10 @@ import pytest
 
 from satavoid.cli import merge
 from satavoid.config import parse_params, read_yaml
+from satavoid.evaluation.robustness import overrides_flat
 
 ROOT = Path(__file__).resolve().parents[1]
 OVERLAYS = sorted(p.name for p in ROOT.glob("params-*.yaml"))
-
-
-def _leaves(tree: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in tree.items():
-        if isinstance(v, dict):
-            out.update(_leaves(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _within(want, got) -> bool:
@@ -40,7 +31,7 @@ def _within(want, got) -> bool:
 def test_overlay_applies_to_params_and_every_key_lands(name):
     overlay = read_yaml(ROOT / name)
     flat = parse_params(merge(read_yaml(ROOT / "params.yaml"), overlay)).flat()
-    for key, value in _leaves(overlay).items():
+    for key, value in overrides_flat(overlay).items():
         assert key in flat and _within(value, flat[key]), f"{name}: {key} = {value!r} did not land"
 
 
