@@ -110,6 +110,10 @@ def test_decode_box_and_discrete():
     ({"validation_seed": 4004}, "operational.learned.validation_seed"),
     ({"validation_seed": 4005}, "operational.learned.validation_seed"),
     ({"validation_events": 0}, "operational.learned.validation_events"),
+    ({"dqn": {"last_chance_log10": 0.5}}, "operational.learned.dqn.last_chance_log10"),
+    # a last-chance target at or above pc_threshold (1e-4) would not clear it
+    ({"ppo": {"last_chance_log10": -4.0}}, "operational.learned.ppo.last_chance_log10"),
+    ({"dqn": {"last_chance_log10": -3.0}}, "operational.learned.dqn.last_chance_log10"),
 ])
 def test_params_errors_name_the_key(over, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
@@ -201,3 +205,100 @@ def test_training_events_use_their_own_miss_spread_only():
     lo = S.generate(t.operational.model_copy(update={"chunk_events": 300}), idx).pc
     assert (lo[:, 0] >= hi[:, 0] * (1 - 1e-9)).all() and (lo[:, 0] > hi[:, 0]).mean() > 0.9
     assert (lo[:, -1] > 1e-4).sum() > (hi[:, -1] > 1e-4).sum()
+
+
+def _with_last_chance(params, algo, x):
+    lr = params.operational.learned
+    lr = lr.model_copy(update={algo: getattr(lr, algo).model_copy(
+        update={"last_chance_log10": x})})
+    return params.model_copy(update={"operational": params.operational.model_copy(
+        update={"learned": lr})})
+
+
+class _Wait:
+    """A policy that never fires (SB3's predict signature)."""
+
+    def predict(self, obs, deterministic=True):
+        return np.zeros(len(obs), dtype=np.int64), None
+
+
+@pytest.mark.parametrize("params", [P, P3], ids=["one-threat", "2-3-threats"])
+def test_last_chance_fires_only_at_the_final_cdm_above_the_threshold(params):
+    """A policy that always waits, flown with and without the last chance: without it,
+    some final CDMs stay above pc_threshold (the fixture's missed events); with it,
+    exactly those get a burn, at the final CDM only, bringing that Pc to the last chance's
+    target (or as far as dv_max allows), and every other burn is unchanged (none)."""
+    thr = params.operational.pc_threshold
+    on = _with_last_chance(params, "dqn", -4.3)
+    _, ev = _core(params)
+    off_b = OT.policy_burns(_Wait(), "dqn", params, ev)
+    on_b = OT.policy_burns(_Wait(), "dqn", on, ev)
+    assert not off_b.any()
+    core, _ = _core(params)
+    for _ in range(core.K - 1):
+        core.step_burn(np.zeros((core.n, 3)))
+    high = core.pc_now() > thr
+    assert 1 <= high.sum() < core.n  # the fixture has missed events and others
+    fired = np.linalg.norm(on_b, axis=-1) > 0
+    assert not fired[:, :-1].any()
+    np.testing.assert_array_equal(fired[:, -1], high)
+    # the forced burn is the head's own least burn to 10^-4.3
+    lt = np.full(core.n, -4.3)
+    want = OD.least_burn_rtn(core, high, lt)
+    core.step_burn(want)
+    np.testing.assert_allclose(core.burns[:, -1], on_b[:, -1], rtol=1e-12, atol=1e-18)
+    pcf = core.pc_final_linear()
+    capped = np.linalg.norm(want, axis=1) >= params.operational.env.dv_max_mps * (1 - 1e-9)
+    assert (pcf[high & ~capped] <= 10.0 ** -4.3 * (1 + 1e-9)).all()
+
+
+def test_last_chance_leaves_decisions_alone_elsewhere():
+    core, _ = _core(P)
+    rng = np.random.default_rng(5)
+    fire, lt = rng.random(core.n) < 0.3, rng.uniform(-6, -4.3, core.n)
+    for k in range(core.K):
+        f2, l2 = OD.last_chance(core, fire, lt, None, 1e-4)
+        np.testing.assert_array_equal(f2, fire)
+        np.testing.assert_array_equal(l2, lt)
+        f3, l3 = OD.last_chance(core, fire, lt, -5.0, 1e-4)
+        forced = f3 & ~fire
+        if k < core.K - 1:
+            assert not forced.any()
+        else:
+            np.testing.assert_array_equal(forced, ~fire & (core.pc_now() > 1e-4))
+        np.testing.assert_array_equal(l3[fire], lt[fire])  # a firing decision is its own
+        np.testing.assert_array_equal(l3[forced], -5.0)
+        core.step_burn(np.zeros((core.n, 3)))
+
+
+def test_last_chance_in_the_training_env_removes_the_missed_penalty():
+    """The decision env with the last chance: a waiting policy's episodes never pay
+    w_missed unless the forced burn is capped by dv_max; without it, some do."""
+    paid = {}
+    for lc in (None, -4.3):
+        venv = OD.DecisionVecEnv(P, N, "discrete", seed=P.operational.seed,
+                                 last_chance_log10=lc)
+        venv.reset()
+        n_missed = 0
+        for _ in range(venv.core.K - 1):
+            venv.step(np.zeros(N, dtype=np.int64))
+        pcf_before = venv.core.pc_now()
+        _, rew, done, infos = venv.step(np.zeros(N, dtype=np.int64))
+        assert done.all()
+        n_missed = sum(i["pc_final_linear"] > P.operational.pc_threshold for i in infos)
+        paid[lc] = (n_missed, int((pcf_before > P.operational.pc_threshold).sum()))
+    assert paid[None][0] == paid[None][1] >= 1
+    assert paid[-4.3][0] == 0 and paid[-4.3][1] == paid[None][1]
+
+
+@pytest.mark.parametrize("algo", OT.ALGOS)
+def test_last_chance_is_part_of_the_model_spec(trained, algo):
+    path = trained[algo][0] / "model.zip"
+    assert OT.spec_keys(algo)[-1] == f"operational.learned.{algo}.last_chance_log10"
+    other = _params(learned={algo: {"last_chance_log10": -4.3}})
+    with pytest.raises(ModelSpecError,
+                       match=rf"operational\.learned\.{algo}\.last_chance_log10"):
+        OT.load_policy(path, other, algo)
+    # the other algorithm's last chance is not this model's business
+    OT.check_spec(path, _params(learned={("dqn" if algo == "ppo" else "ppo"):
+                                         {"last_chance_log10": -4.3}}), algo)

@@ -801,6 +801,10 @@ class OperationalPPOConfig(_Model):
     log_every_steps: PosInt = 10_000
     # checkpoint selection (operational.train): None, the model at the end of training
     select_every_steps: PosInt | None = None
+    # the last chance (satavoid.operational.decision.last_chance): at the final CDM, a wait
+    # while the Pc (burns so far included) is above operational.pc_threshold becomes a burn
+    # to 10^this target Pc, in training and in flight; None: off (the policy may wait)
+    last_chance_log10: Float | None = None
 
 
 class OperationalDQNConfig(_DQNHyper):
@@ -816,6 +820,10 @@ class OperationalDQNConfig(_DQNHyper):
     # policy flies the validation events; the model kept is the best of these checkpoints
     # (more than total_timesteps: the final model only, validated)
     select_every_steps: PosInt | None = 100_000
+    # the last chance (satavoid.operational.decision.last_chance): at the final CDM, a wait
+    # while the Pc (burns so far included) is above operational.pc_threshold becomes a burn
+    # to 10^this target Pc, in training and in flight; None: off (the policy may wait)
+    last_chance_log10: Float | None = None
 
 
 class OperationalLearnedConfig(_Model):
@@ -854,6 +862,11 @@ class OperationalLearnedConfig(_Model):
                                              for t in self.targets_log10):
             raise _KeyedError("targets_log10", "targets_log10 must be a non-empty "
                               f"list of values in [-12, 0), got {list(self.targets_log10)}")
+        for algo in ("ppo", "dqn"):
+            x = getattr(self, algo).last_chance_log10
+            if x is not None and not -12.0 <= x < 0.0:
+                raise _KeyedError(f"{algo}.last_chance_log10", "last_chance_log10 must be "
+                                  f"null or in [-12, 0), got {x}")
         return self
 
 
@@ -919,6 +932,12 @@ class OperationalConfig(_Model):
             raise _KeyedError("thruster", f"thruster {self.thruster!r} is not one of "
                               f"operational.thrusters ({sorted(self.thrusters)})")
         _check_range("v_rel_min_mps", self.v_rel_min_mps, self.v_rel_max_mps)
+        for algo in ("ppo", "dqn"):
+            x = getattr(self.learned, algo).last_chance_log10
+            if x is not None and 10.0 ** x >= self.pc_threshold:
+                raise _KeyedError(f"learned.{algo}.last_chance_log10", "the last chance's "
+                                  f"target 1e{x} must be below pc_threshold "
+                                  f"({self.pc_threshold}): its burn is there to clear it")
         if self.v_rel_min_mps < self.pc2d_min_vrel_mps:
             raise _KeyedError("v_rel_min_mps", f"v_rel_min_mps ({self.v_rel_min_mps}) is below "
                               f"pc2d_min_vrel_mps ({self.pc2d_min_vrel_mps}): slower "

@@ -56,6 +56,23 @@ def decode(actions, kind: str, learned) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"decision head kind must be one of {KINDS}, got {kind!r}")
 
 
+def last_chance(core: OperationalCore, fire, log10_target, last_chance_log10,
+                pc_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """(fire, log10 target) with the last chance applied: a row at its final CDM
+    (k = K - 1) that waits while the Pc, burns so far included, is above `pc_threshold`
+    fires with target 10^`last_chance_log10` instead (`operational.learned.<algo>.
+    last_chance_log10`; None returns the decision unchanged). A wait there cannot be made
+    up for: no CDM follows, and that Pc is the event's final one."""
+    fire = np.asarray(fire, bool).reshape(core.n)
+    lt = np.asarray(log10_target, float).reshape(core.n)
+    if last_chance_log10 is None:
+        return fire, lt
+    force = ~fire & (core.k == core.K - 1)
+    if force.any():
+        force &= core.pc_now() > pc_threshold
+    return fire | force, np.where(force, float(last_chance_log10), lt)
+
+
 def least_burn_rtn(core: OperationalCore, fire, log10_target) -> np.ndarray:
     """RTN burns (B, 3) at every row's current CDM time: for the rows that fire, the least
     burn bringing the current CDM's combined Pc (burns so far included) to 10^log10_target
@@ -86,15 +103,18 @@ def least_burn_rtn(core: OperationalCore, fire, log10_target) -> np.ndarray:
 
 
 class DecisionVecEnv(OperationalVecEnv):
-    """`OperationalVecEnv` with the decision head: kind "box" (PPO) or "discrete" (DQN)."""
+    """`OperationalVecEnv` with the decision head: kind "box" (PPO) or "discrete" (DQN),
+    and the last chance (`last_chance`) when `last_chance_log10` is set."""
 
     def __init__(self, params, n_envs: int, kind: str, seed: int | None = None, ep=None,
-                 fm=None):
+                 fm=None, last_chance_log10: float | None = None):
         super().__init__(params, n_envs, seed=seed, ep=ep, fm=fm)
-        self.kind = kind
+        self.kind, self.last_chance_log10 = kind, last_chance_log10
         self.learned = self.params.operational.learned
         self.action_space = action_space(kind, self.learned)
 
     def _burn(self, actions) -> np.ndarray:
         fire, lt = decode(actions, self.kind, self.learned)
+        fire, lt = last_chance(self.core, fire, lt, self.last_chance_log10,
+                               self.params.operational.pc_threshold)
         return least_burn_rtn(self.core, fire, lt)

@@ -4,7 +4,7 @@
 `train(params, algo, out_dir)` writes, into a temporary folder swapped in whole:
 - model.zip: the SB3 zip plus `satavoid.json` (`SPEC_FILE`): the algorithm, the params hash,
   the observation features and every params key that shapes what the policy sees or what
-  its output does (`SPEC_KEYS`); `load_policy` checks them against the params in use and
+  its output does (`spec_keys`); `load_policy` checks them against the params in use and
   raises `ModelSpecError` naming each key that differs;
 - progress.csv: timesteps, mean episode return and length per logging interval;
 - validation.csv (with `operational.learned.<algo>.select_every_steps`): every validated
@@ -47,6 +47,11 @@ SPEC_KEYS = (
 )
 
 
+def spec_keys(algo: str) -> tuple[str, ...]:
+    """`SPEC_KEYS` and `algo`'s own: its last chance (absent from a model's spec: off)."""
+    return SPEC_KEYS + (f"operational.learned.{algo}.last_chance_log10",)
+
+
 def kind(params, algo: str) -> str:
     """The decision head of `algo` (decision.KINDS): DQN's is discrete, PPO's
     operational.learned.ppo.action."""
@@ -73,7 +78,7 @@ def model_spec(params, algo: str) -> dict[str, Any]:
     return {"spec_version": SPEC_VERSION, "algo": f"operational_{algo}",
             "params_hash": params.hash(),
             "features": [f[0] for f in features(env_params(params))],
-            "keys": {k: flat[k] for k in SPEC_KEYS}}
+            "keys": {k: flat[k] for k in spec_keys(algo)}}
 
 
 def check_spec(path: str | Path, params, algo: str) -> dict[str, Any]:
@@ -116,14 +121,16 @@ def load_policy(path: str | Path, params, algo: str):
 def policy_burns(model, algo: str, params, ev, fm=None) -> np.ndarray:
     """ECI burns (N, K, 3) of the saved policy flying the events `ev` (one
     `scenario.generate` block) deterministically in the decision env's core."""
-    from satavoid.operational.decision import least_burn_rtn
+    from satavoid.operational.decision import last_chance, least_burn_rtn
     from satavoid.operational.env import OperationalCore
 
+    lc = getattr(params.operational.learned, algo).last_chance_log10
     core = OperationalCore(params, ev.n)
     core.load(np.arange(ev.n), [(ev, i) for i in range(ev.n)])
     for _ in range(core.K):
         a, _ = model.predict(core.observe(), deterministic=True)
         fire, lt = decode(a, kind(params, algo), params.operational.learned)
+        fire, lt = last_chance(core, fire, lt, lc, params.operational.pc_threshold)
         core.step_burn(least_burn_rtn(core, fire, lt))
     return core.burns.copy()
 
@@ -171,7 +178,8 @@ def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
     c = getattr(params.operational.learned, algo)
     seed = int(c.seed if seed is None else seed)
     deterministic_torch(params.training.torch_threads)
-    env = DecisionVecEnv(training_params(params), c.n_envs, kind(params, algo))
+    env = DecisionVecEnv(training_params(params), c.n_envs, kind(params, algo),
+                         last_chance_log10=c.last_chance_log10)
     env.seed(params.operational.env.seed)
     model = make_model(params, algo, env, seed)
     rows: list[dict] = []
