@@ -65,3 +65,68 @@ def test_seed_study_end_to_end_and_resume(tmp_path, capsys):
     assert log2.count('"skipped": true') == len(seeds)
     assert second == first
     assert json.loads((out / "summary.json").read_text()) == summary
+
+
+def _children(pid: int) -> set[int]:
+    from pathlib import Path
+
+    out: set[int] = set()
+    for t in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out |= {int(x) for x in (t / "children").read_text().split()}
+        except OSError:
+            pass
+    return out
+
+
+def test_sigterm_stops_the_training_workers(tmp_path):
+    """A SIGTERM to the study's process alone (what `kill PID`, a queue or CI send) stops
+    its training workers too, instead of leaving them training unwatched."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    long_ppo = {**SMALL_PPO, "total_timesteps": 10_000_000}
+    params = make_params({"operational": {"events": N, "chunk_events": N,
+                                          "learned": {"ppo": long_ppo}}})
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(params.model_dump(mode="json"), sort_keys=False))
+    code = ("import sys; from satavoid.config import resolve_params; "
+            "from satavoid.operational import seeds as SD; "
+            f"SD.run(resolve_params({str(path)!r}), {str(path)!r}, [1, 2], ['ppo'], "
+            f"work={str(tmp_path / 'work')!r}, out={str(tmp_path / 'out')!r}, jobs=2, "
+            "progress=False)")
+    p = subprocess.Popen([sys.executable, "-c", code], start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and len(_children(p.pid)) < 2:
+            time.sleep(0.5)
+        kids = _children(p.pid)
+        assert len(kids) >= 2, "the study did not start its workers"
+        time.sleep(3)  # the workers are training
+        assert p.poll() is None
+        os.kill(p.pid, signal.SIGTERM)  # the parent only, not its group
+        assert p.wait(timeout=60) != 0
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and any(_zombie_or_alive(k) for k in kids):
+            time.sleep(0.5)
+        alive = [k for k in kids if _zombie_or_alive(k)]
+        assert not alive, f"workers {alive} still run after the study was stopped"
+        assert not (tmp_path / "work" / "models" / "ppo-seed1").exists()  # nothing half-done
+    finally:  # the study's session: its workers too, whatever the test found
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        p.wait()
+
+
+def _zombie_or_alive(pid: int) -> bool:
+    """True while `pid` runs (a reaped or zombie process counts as stopped)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False

@@ -23,10 +23,8 @@ import torch
 
 from satavoid.config import load_params
 from satavoid.operational import evaluate as E
-from satavoid.operational.decision import decode, least_burn_rtn
-from satavoid.operational.env import OperationalCore
 from satavoid.operational.selection import validation_config
-from satavoid.operational.train import load_policy
+from satavoid.operational.train import load_policy, policy_burns
 
 
 def main() -> None:
@@ -40,20 +38,20 @@ def main() -> None:
     cfg = validation_config(p)
     model = load_policy(a.model, p, "dqn")
     q_wait, exact, q_fire = [], [], []
+
+    def at_final(core) -> None:
+        if core.k[0] != core.K - 1:  # every row of a chunk is at the same CDM
+            return
+        with torch.no_grad():
+            q = model.q_net(torch.as_tensor(core.observe())).numpy() / a.reward_scale
+        alert = core.pc_now() > p.operational.pc_threshold
+        waited = copy.deepcopy(core).step_burn(np.zeros((core.n, 3))).reward
+        q_wait.append(q[alert, 0])
+        exact.append(waited[alert])
+        q_fire.append(q[alert, 1:].max(axis=1))
+
     for ev in E.chunks(cfg, a.events):
-        core = OperationalCore(p, ev.n)
-        core.load(np.arange(ev.n), [(ev, i) for i in range(ev.n)])
-        for k in range(core.K):
-            with torch.no_grad():
-                q = model.q_net(torch.as_tensor(core.observe())).numpy() / a.reward_scale
-            if k == core.K - 1:
-                alert = core.pc_now() > p.operational.pc_threshold
-                waited = copy.deepcopy(core).step_burn(np.zeros((ev.n, 3))).reward
-                q_wait.append(q[alert, 0])
-                exact.append(waited[alert])
-                q_fire.append(q[alert, 1:].max(axis=1))
-            fire, log10_target = decode(q.argmax(axis=1), "discrete", p.operational.learned)
-            core.step_burn(least_burn_rtn(core, fire, log10_target))
+        policy_burns(model, "dqn", p, ev, on_decision=at_final)
     q_wait, exact, q_fire = map(np.concatenate, (q_wait, exact, q_fire))
     n = a.events or cfg.events
     print(f"{a.model}: {len(q_wait)} of {n} validation events reach the final CDM with Pc > "

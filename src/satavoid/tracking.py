@@ -237,7 +237,7 @@ def fail_stale_runs(params: Params, stage: str) -> list[str]:
 
 
 @contextlib.contextmanager
-def _sigterm_raises() -> Iterator[None]:
+def sigterm_raises() -> Iterator[None]:
     """SIGTERM (what `kill`, DVC's queue and CI send) unwinds like Ctrl-C, so the run is
     closed as FAILED and temporary outputs are cleaned, instead of dying RUNNING."""
     if threading.current_thread() is not threading.main_thread():
@@ -350,7 +350,7 @@ def start_run(params: Params, stage: str, run_name: str | None = None) -> Iterat
         "pid": str(os.getpid()),
         "simd": simd.summary(),  # the SIMD level the numbers were computed at
     }
-    with _sigterm_raises(), mlflow.start_run(
+    with sigterm_raises(), mlflow.start_run(
             run_name=run_name or f"{stage}-{tags['dvc_experiment']}", tags=tags) as run:
         flat = _flat_params(params)
         items = list(flat.items())

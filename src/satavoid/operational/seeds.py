@@ -90,6 +90,31 @@ def _train_one(job: tuple) -> dict:
     return train(params, algo, out, seed=seed, log_mlflow=False, progress=False)
 
 
+def _train_pool(jobs_list: list[tuple], jobs: int) -> list[dict]:
+    """`_train_one` over `jobs_list`, `jobs` processes at once. Interrupted (Ctrl-C, or a
+    SIGTERM to this process alone, which the workers do not see), the workers are stopped
+    rather than waited for: their trainings write into temporary folders that the next run
+    removes, and a finished seed's folder is reused."""
+    import multiprocessing
+
+    from satavoid.tracking import sigterm_raises
+
+    ex = ProcessPoolExecutor(jobs, mp_context=get_context("spawn"),
+                             initializer=_one_numba_thread)
+    try:
+        with sigterm_raises():
+            out = list(ex.map(_train_one, jobs_list))
+    except BaseException:
+        ex.shutdown(wait=False, cancel_futures=True)
+        for p in multiprocessing.active_children():
+            p.terminate()
+        for p in multiprocessing.active_children():
+            p.join(10)
+        raise
+    ex.shutdown()
+    return out
+
+
 def summarize(per: dict, rule: dict, algos, seeds) -> dict:
     from satavoid.sweep.stats import bootstrap_ci, iqm
 
@@ -183,9 +208,7 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
     jobs_list = [(params_path, a, int(s), str(work / "models" / f"{a}-seed{s}"))
                  for a in algos for s in seeds]
     if jobs > 1:
-        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn"),
-                                 initializer=_one_numba_thread) as ex:
-            trained = list(ex.map(_train_one, jobs_list))
+        trained = _train_pool(jobs_list, jobs)
     else:
         trained = [_train_one(j) for j in jobs_list]
     learned = {}
@@ -236,7 +259,7 @@ def cli_run(args: argparse.Namespace) -> int:
                          "at least one seed")
     try:
         run(params, args.params, seeds, algos, args.events, args.work, args.out, args.jobs,
-            overwrite=getattr(args, "overwrite", False))
+            overwrite=args.overwrite)
     except StudyOutError as err:
         print(err, file=sys.stderr)
         return 2

@@ -118,9 +118,11 @@ def load_policy(path: str | Path, params, algo: str):
     return {"ppo": PPO, "dqn": DQN}[algo].load(str(path), device="cpu")
 
 
-def policy_burns(model, algo: str, params, ev, fm=None) -> np.ndarray:
+def policy_burns(model, algo: str, params, ev, fm=None, on_decision=None) -> np.ndarray:
     """ECI burns (N, K, 3) of the saved policy flying the events `ev` (one
-    `scenario.generate` block) deterministically in the decision env's core."""
+    `scenario.generate` block) deterministically in the decision env's core.
+    `on_decision(core)`, if given, sees the core before each decision (a probe's hook: it
+    must not change it)."""
     from satavoid.operational.decision import last_chance, least_burn_rtn
     from satavoid.operational.env import OperationalCore
 
@@ -128,6 +130,8 @@ def policy_burns(model, algo: str, params, ev, fm=None) -> np.ndarray:
     core = OperationalCore(params, ev.n)
     core.load(np.arange(ev.n), [(ev, i) for i in range(ev.n)])
     for _ in range(core.K):
+        if on_decision is not None:
+            on_decision(core)
         a, _ = model.predict(core.observe(), deterministic=True)
         fire, lt = decode(a, kind(params, algo), params.operational.learned)
         fire, lt = last_chance(core, fire, lt, lc, params.operational.pc_threshold)
