@@ -110,3 +110,25 @@ def test_rank_key_order():
     assert SEL.select(rows[:1]) == 0  # nothing passes: still the best there is
     with pytest.raises(ValueError, match="no validated checkpoint"):
         SEL.select([])
+
+
+def test_the_validators_cached_no_burn_flights_change_nothing():
+    """Flying the no-burn reference once (the validator's `bases`) gives bit-identical
+    records to flying it per evaluation."""
+    params = _params("dqn", None)
+    cfg = params.operational.model_copy(update={"chunk_events": N // 2})
+    evs = list(E.chunks(cfg, N))
+    assert len(evs) == 2
+    names = ("no_action", "rule_based", "optimal")
+    a = E.evaluate(cfg, controllers=names, events=evs)
+    b = E.evaluate(cfg, controllers=names, events=evs,
+                   bases=[E.no_burn_flight(ev, cfg) for ev in evs])
+    assert a.keys() == b.keys()
+    for c in names:
+        assert a[c].keys() == b[c].keys()
+        for k in a[c]:
+            np.testing.assert_array_equal(a[c][k], b[c][k], err_msg=f"{c}.{k}")
+    with pytest.raises(ValueError, match="bases"):
+        E.evaluate(cfg, N, names, bases=[None, None])
+    with pytest.raises(ValueError, match="bases"):
+        E.evaluate(cfg, controllers=names, events=evs, bases=[None])

@@ -304,7 +304,8 @@ class OperationalCore:
 
     def observe(self) -> np.ndarray:
         rows = np.arange(self.n)
-        top = self.top_threat()
+        pcs = self.pc_threats_now()  # once: the top threat's and the combined Pc
+        top = np.argmax(pcs, axis=1)  # as top_threat()
         kk = np.minimum(self.k, self.K - 1)
         e2 = self.e2[rows, top]
         cov = self.cov[rows, top, kk]
@@ -313,7 +314,8 @@ class OperationalCore:
         sig = np.stack([sx, sy], 1)
         mu = np.einsum("bij,bj->bi", e2, self.r_rel[rows, top, kk] - self.shift)
         sh = np.einsum("bij,bj->bi", e2, self.shift)
-        lp = np.clip(np.log10(np.maximum(self.pc_now(), 1e-300)), LOG10_PC_MIN, 0.0)
+        lp = np.clip(np.log10(np.maximum(S.combined_pc(pcs, axis=1), 1e-300)), LOG10_PC_MIN,
+                     0.0)
         t_to = (self.tl.t_tca_s - self.tl.t_cdm_s[np.minimum(self.k, self.K - 1)])
         # in-plane shift per full burn along R, T, N: -E G B^T dv_max
         a = -e2 @ self._at(self.stm) @ np.swapaxes(self._at(self.basis), -1, -2)

@@ -111,13 +111,22 @@ def _lonlat_deg(r):
         np.arcsin(r[:, 2] / np.linalg.norm(r, axis=-1)))
 
 
-def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None, learned=None) -> dict[str, dict]:
+def no_burn_flight(ev, cfg, fm=None) -> dict:
+    """`fly` of the chunk `ev` without any burn: every controller's reference flight."""
+    n, K = ev.pc.shape
+    return fly(ev, np.zeros((n, K, 3)), cfg, fm)
+
+
+def evaluate_chunk(ev, cfg, controllers=CLASSICAL, fm=None, learned=None,
+                   base=None) -> dict[str, dict]:
     """Per-event records {controller: {field: (n,) array}} of one generated chunk.
     learned: {name: fn(ev) -> ECI burns (n, K, 3)} for controllers that are not
-    `CONTROLLERS` (the learned ones, `operational.train.policy_burns`)."""
+    `CONTROLLERS` (the learned ones, `operational.train.policy_burns`). base: the chunk's
+    `no_burn_flight`, if already flown (checkpoint validation flies the same events again
+    and again)."""
     series = CdmSeries.from_events(ev, cfg.hbr_m)
     n, K = ev.pc.shape
-    base = fly(ev, np.zeros((n, K, 3)), cfg, fm)
+    base = no_burn_flight(ev, cfg, fm) if base is None else base
     lon0, lat0 = _lonlat_deg(base["r_end"])
     f = K - 1
     top_speed = ev.speed_mps[np.arange(n), top_threat(ev)]
@@ -193,19 +202,24 @@ def chunks(cfg, n_events: int | None = None, fm=None):
 
 
 def evaluate(cfg, n_events: int | None = None, controllers=CLASSICAL, fm=None, *,
-             keep_dv: bool = False, progress=None, learned=None, events=None):
+             keep_dv: bool = False, progress=None, learned=None, events=None, bases=None):
     """Records {controller: {field: (N,) array}} over events 0 .. n_events - 1.
 
     keep_dv: also keep each controller's burns per CDM time as field "dv_cdm_mps"
     (N, K, 3) (the decision-time figure and the sample events need them). progress: an
     object with update(n) (e.g. tqdm), told the number of events of each finished chunk.
     learned: as `evaluate_chunk`. events: already generated chunks to fly instead of
-    `chunks(cfg, n_events, fm)` (checkpoint validation keeps its events in memory)."""
+    `chunks(cfg, n_events, fm)` (checkpoint validation keeps its events in memory), and
+    bases: their `no_burn_flight`s, in the same order (None: flown here)."""
     if events is not None and n_events is not None:
         raise ValueError("evaluate: give n_events or events, not both")
+    if bases is not None and (events is None or len(bases) != len(events)):
+        raise ValueError("evaluate: bases go with events, one per chunk")
     acc: dict[str, dict[str, list]] = {c: {} for c in controllers}
-    for ev in chunks(cfg, n_events, fm) if events is None else events:
-        for c, rec in evaluate_chunk(ev, cfg, controllers, fm, learned).items():
+    evs = chunks(cfg, n_events, fm) if events is None else events
+    for i, ev in enumerate(evs):
+        base = None if bases is None else bases[i]
+        for c, rec in evaluate_chunk(ev, cfg, controllers, fm, learned, base).items():
             for k, v in rec.items():
                 if k == "dv_rows":
                     if keep_dv:

@@ -44,20 +44,22 @@ def rank_key(row: dict) -> tuple:
 
 
 class Validator:
-    """The validation events (generated once, kept in memory: ~25 MB per 1,000) and the
-    rule's metrics on them; `__call__(model, timesteps)` scores one checkpoint."""
+    """The validation events (generated once, kept in memory: ~25 MB per 1,000), their
+    no-burn flights (flown once) and the rule's metrics on them; `__call__(model,
+    timesteps)` scores one checkpoint."""
 
     def __init__(self, params, algo: str, fm=None):
         self.params, self.algo, self.fm = params, algo, fm
         self.cfg = validation_config(params)
         self.chunks = list(E.chunks(self.cfg, fm=fm))
+        self.bases = [E.no_burn_flight(ev, self.cfg, fm) for ev in self.chunks]
         self.rule = self._metrics("rule_based", None)
         self.rule_flat = flat_metrics(self.rule, self.rule)
 
     def _metrics(self, name: str, burns) -> dict:
         learned = {} if burns is None else {name: burns}
         rec = E.evaluate(self.cfg, controllers=(name,), fm=self.fm, learned=learned,
-                         events=self.chunks)
+                         events=self.chunks, bases=self.bases)
         return E.metrics(rec, self.cfg, self.cfg.seed)[name]
 
     def __call__(self, model, timesteps: int) -> dict[str, Any]:
