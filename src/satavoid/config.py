@@ -547,11 +547,13 @@ class CurriculumStage(_Model):
         return self
 
 
-class PPOConfig(_Model):
+class _PPOHyper(_Model):
+    """SB3 PPO's hyperparameters, shared by the paper profile's PPO (PPOConfig) and the
+    operational one (OperationalPPOConfig), which override the defaults they change."""
+
     total_timesteps: PosInt = 1_000_000
     n_envs: PosInt = 8
     net_arch: tuple[PosInt, ...] = (256, 256, 128)
-    n_steps: PosInt = 2048
     batch_size: PosInt = 256
     n_epochs: PosInt = 10
     learning_rate: PosFloat = 3e-4
@@ -561,6 +563,10 @@ class PPOConfig(_Model):
     gamma: Annotated[Float, Field(gt=0, le=1)] = 0.995
     gae_lambda: Annotated[Float, Field(gt=0, le=1)] = 0.95
     clip_range: PosFloat = 0.2
+
+
+class PPOConfig(_PPOHyper):
+    n_steps: PosInt = 2048
     target_kl: PosFloat | None = 0.01
     log_std_init: Float = -0.5  # SB3's default is 0.0 (the paper does not say)
     # action head: per-component deadband of the throttle (satavoid.env.action); 0 = paper
@@ -780,7 +786,7 @@ class OperationalEnvConfig(_Model):
     late_start_cdms: PosInt = 3
 
 
-class OperationalPPOConfig(_Model):
+class OperationalPPOConfig(_PPOHyper):
     """SB3 PPO on the operational decision env (satavoid.operational.train)."""
 
     action: Literal["discrete", "box"] = "discrete"  # the decision head (decision.KINDS)
@@ -788,14 +794,7 @@ class OperationalPPOConfig(_Model):
     n_envs: PosInt = 32
     rollout_episodes: PosInt = 8  # PPO's n_steps = this x the decisions per episode
     batch_size: PosInt = 336
-    n_epochs: PosInt = 10
-    learning_rate: PosFloat = 3e-4
-    gamma: Annotated[Float, Field(gt=0, le=1)] = 0.995
-    gae_lambda: Annotated[Float, Field(gt=0, le=1)] = 0.95
-    clip_range: PosFloat = 0.2
     ent_coef: NonNegFloat = 0.0
-    vf_coef: NonNegFloat = 0.5
-    max_grad_norm: PosFloat = 0.5
     net_arch: tuple[PosInt, ...] = (64, 64)
     seed: Seed = 1
     log_every_steps: PosInt = 10_000
