@@ -169,6 +169,17 @@ def _folder_lock(folder: Path | None) -> Iterator[None]:
         os.close(fd)  # releases the lock
 
 
+def _sqlite_db(uri: str) -> Path | None:
+    """The database file of a local sqlite store URI; None for any other store."""
+    return _sqlite_path(uri) if urllib.parse.urlparse(uri).scheme == "sqlite" else None
+
+
+def _store_lock(uri: str):
+    """`_folder_lock` on a local sqlite store's folder (any other store: no lock)."""
+    db = _sqlite_db(uri)
+    return _folder_lock(db.parent if db is not None else None)
+
+
 def check_tracking(params: Params) -> str:
     """Check that the tracking store answers and can be written, within
     tracking.timeout_s (a new local sqlite store: at least NEW_SQLITE_STORE_S, its schema is
@@ -184,8 +195,8 @@ def check_tracking(params: Params) -> str:
         problem = _http_problem(uri, t)
     if problem is None:
         wait = max(0.5, t - (time.monotonic() - t0))
-        db = _sqlite_path(uri) if scheme == "sqlite" else None
-        with _folder_lock(db.parent if db is not None else None):
+        db = _sqlite_db(uri)
+        with _store_lock(uri):
             if db is not None and not db.is_file():
                 wait = max(wait, NEW_SQLITE_STORE_S)  # its first use creates the schema
             problem = _probe(uri, wait)
@@ -337,8 +348,7 @@ def start_run(params: Params, stage: str, run_name: str | None = None) -> Iterat
     configure_client(params)
     uri = tracking_uri(params)
     mlflow.set_tracking_uri(uri)
-    db = _sqlite_path(uri) if urllib.parse.urlparse(uri).scheme == "sqlite" else None
-    with _folder_lock(db.parent if db is not None else None):  # first use: the schema
+    with _store_lock(uri):  # first use: the schema
         set_experiment(params)
     fail_stale_runs(params, stage)
     tags = {
