@@ -63,6 +63,10 @@ def test_summary_mean_worst_seed_and_markdown():
     assert out["algorithms"]["dqn"]["pass_all_seeds"] is False
     md = SD.markdown(out, {"events": 100, "seed": 4004, "seeds": [1, 2, 3]})
     assert "| 2 | 0.0004 |" in md and "All seeds pass: **False**" in md
+    assert "Last chance" not in md
+    md = SD.markdown(out, {"events": 100, "seed": 4004, "seeds": [1, 2, 3],
+                           "last_chance_log10": {"dqn": -4.3}})
+    assert "a wait at the final CDM above pc_threshold is a burn to 1e-4.3" in md
 
 
 def test_a_study_of_other_params_is_not_overwritten(tmp_path):

@@ -155,7 +155,12 @@ def markdown(summary: dict, info: dict) -> str:
                                        "w_risk")) + f"; train_nominal_miss_sigma_max "
                   f"{info['train_nominal_miss_sigma_max']}.", ""]
     for a, d in summary["algorithms"].items():
-        lines += [f"## {a}", "", "| metric | rule | mean [95 % CI] | IQM [95 % CI] | worst "
+        lines += [f"## {a}", ""]
+        lc = info.get("last_chance_log10", {}).get(a)
+        if lc is not None:
+            lines += [f"Last chance (`operational.learned.{a}.last_chance_log10`): a wait at "
+                      f"the final CDM above pc_threshold is a burn to 1e{lc:g}.", ""]
+        lines += ["| metric | rule | mean [95 % CI] | IQM [95 % CI] | worst "
                   "(seed) |", "| --- | --- | --- | --- | --- |"]
         for key, label, _ in METRICS:
             s = d["stats"][key]
@@ -239,7 +244,9 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
             # the training recipe (reward, observation, replay): a study is readable
             # without the params file it ran from
             "training_env": cfg.env.model_dump(mode="json"),
-            "train_nominal_miss_sigma_max": cfg.learned.train_nominal_miss_sigma_max}
+            "train_nominal_miss_sigma_max": cfg.learned.train_nominal_miss_sigma_max,
+            "last_chance_log10": {a: getattr(cfg.learned, a).last_chance_log10
+                                  for a in algos}}
     atomic_write_json(out / "summary.json", {"info": info, **summary})
     atomic_write_text(out / "table.md", markdown(summary, info))
     print(markdown(summary, info))
