@@ -169,7 +169,7 @@ def test_oracle_is_a_lower_bound_and_reaches_target(ev, rec):
 def test_metrics_have_intervals(rec):
     m = metrics({k: {f: v for f, v in d.items() if f != "dv_rows"} for k, d in rec.items()},
                 CFG)
-    assert set(m) == {"no_action", "rule_based", "impulsive", "optimal"}
+    assert set(m) == {"no_action", "rule_based", "rule_final_cdm", "impulsive", "optimal"}
     c = m["no_action"]["missed_events"]
     assert c["ci95"][0] <= c["rate"] <= c["ci95"][1]
     assert m["optimal"]["dv_ratio_to_oracle"]["ratio"] == pytest.approx(1.0)

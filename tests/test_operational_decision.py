@@ -302,3 +302,21 @@ def test_last_chance_is_part_of_the_model_spec(trained, algo):
     # the other algorithm's last chance is not this model's business
     OT.check_spec(path, _params(learned={("dqn" if algo == "ppo" else "ppo"):
                                          {"last_chance_log10": -4.3}}), algo)
+
+
+@pytest.mark.parametrize("params", [P, P3], ids=["one-threat", "2-3-threats"])
+def test_the_rule_at_the_final_cdm_is_a_waiting_policy_with_the_last_chance(params):
+    """Two code paths, one decision: `rule_final_cdm` (CDM series, the rule's solver) and a
+    policy that always waits flown through the decision head with the last chance at the
+    rule's target (the core's linear model): the same burns, to 1e-9."""
+    from satavoid.operational.controllers import rule_final_cdm
+
+    cfg = params.operational
+    _, ev = _core(params)
+    rule = rule_final_cdm(CdmSeries.from_events(ev, cfg.hbr_m), cfg)
+    lc = _with_last_chance(params, "dqn", float(np.log10(cfg.pc_target * cfg.plan_margin)))
+    ours = OT.policy_burns(_Wait(), "dqn", lc, ev)
+    fired = np.linalg.norm(rule, axis=-1) > 0
+    assert fired[:, -1].sum() >= 1 and not fired[:, :-1].any()
+    np.testing.assert_array_equal(np.linalg.norm(ours, axis=-1) > 0, fired)
+    np.testing.assert_allclose(ours, rule, rtol=1e-9, atol=1e-15)

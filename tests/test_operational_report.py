@@ -78,7 +78,7 @@ def test_metrics_headline_and_table_agree_with_the_records(runs, records):
     head = json.loads((out / "headline.json").read_text())
     assert list(head) == ["operational"]
     h = head["operational"]
-    assert set(h) == {"no_action", "rule_based", "impulsive", "optimal"}
+    assert set(h) == {"no_action", "rule_based", "rule_final_cdm", "impulsive", "optimal"}
     for c, r in records.items():
         assert h[c]["collisions"] == int(r["collision"].sum())
         assert h[c]["missed_event_rate"] == pytest.approx(
@@ -130,7 +130,7 @@ def test_dv_vs_risk_has_the_threshold_lines_and_every_event(records):
         assert ax.get_yscale() == "log"
         pts = sum(len(col.get_offsets()) for col in ax.collections)
         assert pts == N
-        assert c in ax.get_title().lower().replace("-", "_") or c == "optimal"
+        assert ax.get_title().startswith(f"{R.name(c)}: ")
     R._plt()[1].close(fig)
 
 

@@ -8,6 +8,10 @@ burns dv (N, K, 3), one per CDM time (zero: none).
 - `rule_based`: the operational rule; it reads only the last CDM at least rule_cutoff_h
   before TCA: if its combined Pc > pc_threshold, the least delta-v burn at that CDM that
   brings that CDM's combined Pc (so every threat's Pc) to pc_target * plan_margin.
+- `rule_final_cdm`: the same rule decided at the final CDM (8 h before TCA with the
+  default timeline): it never misses and never manoeuvres without need (both are judged on
+  the final CDM), at the cost of the shortest lead time and a costlier late burn; a
+  learned controller that may act at any CDM is measured against it too.
 - `impulsive`: at the first CDM where any threat's Pc > pc_threshold (it reads the CDMs in
   order and stops there), the least burn that moves the in-plane miss of every alerting
   threat inside impulsive_miss_m to impulsive_miss_m.
@@ -92,8 +96,19 @@ def _multi_at(s: CdmSeries, rows, k_pc, k_burn, target, cfg) -> np.ndarray:
 
 
 def rule_based(s: CdmSeries, cfg) -> np.ndarray:
+    return _rule_at(s, cfg, cutoff_index(s.t_cdm_s, s.t_tca_s, cfg.rule_cutoff_h))
+
+
+def rule_final_cdm(s: CdmSeries, cfg) -> np.ndarray:
+    """The operational rule decided at the final CDM instead of rule_cutoff_h before TCA:
+    what acting on the best information, with the shortest lead time, buys."""
+    return _rule_at(s, cfg, s.shape[1] - 1)
+
+
+def _rule_at(s: CdmSeries, cfg, k: int) -> np.ndarray:
+    """The rule's decision at CDM k: if its combined Pc > pc_threshold, the least burn at
+    t_k bringing it to pc_target * plan_margin."""
     dv = np.zeros(s.shape + (3,))
-    k = cutoff_index(s.t_cdm_s, s.t_tca_s, cfg.rule_cutoff_h)
     go = s.pc[:, k] > cfg.pc_threshold
     target = cfg.pc_target * cfg.plan_margin
     rows = np.flatnonzero(go & s.single)
@@ -187,5 +202,5 @@ def optimal(s: CdmSeries, cfg) -> np.ndarray:
     return dv
 
 
-CONTROLLERS = {"no_action": no_action, "rule_based": rule_based, "impulsive": impulsive,
-               "optimal": optimal}
+CONTROLLERS = {"no_action": no_action, "rule_based": rule_based,
+               "rule_final_cdm": rule_final_cdm, "impulsive": impulsive, "optimal": optimal}

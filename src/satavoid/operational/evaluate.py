@@ -33,7 +33,7 @@ from satavoid.operational.controllers import CONTROLLERS, CdmSeries
 from satavoid.risk.pc import pc_foster
 from satavoid.risk.pc3d import binomial_interval
 
-CLASSICAL = ("no_action", "rule_based", "impulsive", "optimal")
+CLASSICAL = ("no_action", "rule_based", "rule_final_cdm", "impulsive", "optimal")
 RECORD_FIELDS = ("event", "collision", "miss_true_m", "pc_final", "pc_final_no_action",
                  "manoeuvres", "lead_time_h", "dv_mps", "fuel_kg", "box_violation",
                  "dlon_deg", "dlat_deg", "speed_mps", "pc_first", "n_threats")

@@ -45,7 +45,7 @@ from satavoid.reporting.tables import (
 
 PROFILE = "operational"
 PC_FLOOR = 1e-12  # log-axis floor of the figures (Pc below it is drawn at it)
-NAMES = {"optimal": "Oracle (final CDM)"}
+NAMES = {"optimal": "Oracle (final CDM)", "rule_final_cdm": "Rule at the final CDM"}
 
 
 def name(key: str) -> str:
