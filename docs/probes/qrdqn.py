@@ -25,15 +25,9 @@ from satavoid.config import load_params
 
 def make_qrdqn(params, algo: str, env, seed: int):
     assert algo == "dqn"
-    c = params.operational.learned.dqn
-    return QRDQN("MlpPolicy", env, learning_rate=c.learning_rate, buffer_size=c.buffer_size,
-                 learning_starts=c.learning_starts, batch_size=c.batch_size, gamma=c.gamma,
-                 train_freq=c.train_freq, gradient_steps=c.gradient_steps,
-                 target_update_interval=c.target_update_interval,
-                 exploration_fraction=c.exploration_fraction,
-                 exploration_final_eps=c.exploration_final_eps, max_grad_norm=c.max_grad_norm,
-                 policy_kwargs={"net_arch": list(c.net_arch), "n_quantiles": 200}, seed=seed,
-                 device="cpu", verbose=0)
+    kw = OT.dqn_kwargs(params, seed)
+    kw["policy_kwargs"] = {**kw["policy_kwargs"], "n_quantiles": 200}
+    return QRDQN("MlpPolicy", env, **kw)
 
 
 def main() -> None:

@@ -152,13 +152,21 @@ def make_model(params, algo: str, env, seed: int):
                    max_grad_norm=c.max_grad_norm,
                    policy_kwargs={"net_arch": {"pi": arch, "vf": arch}}, seed=seed,
                    device="cpu", verbose=0)
-    return DQN("MlpPolicy", env, learning_rate=c.learning_rate, buffer_size=c.buffer_size,
-               learning_starts=c.learning_starts, batch_size=c.batch_size, gamma=c.gamma,
-               train_freq=c.train_freq, gradient_steps=c.gradient_steps,
-               target_update_interval=c.target_update_interval,
-               exploration_fraction=c.exploration_fraction,
-               exploration_final_eps=c.exploration_final_eps, max_grad_norm=c.max_grad_norm,
-               policy_kwargs={"net_arch": arch}, seed=seed, device="cpu", verbose=0)
+    return DQN("MlpPolicy", env, **dqn_kwargs(params, seed))
+
+
+def dqn_kwargs(params, seed: int) -> dict[str, Any]:
+    """SB3 DQN's keyword arguments from operational.learned.dqn (also a probe's, for a
+    DQN variant with the same hyperparameters: docs/probes/qrdqn.py)."""
+    c = params.operational.learned.dqn
+    return dict(learning_rate=c.learning_rate, buffer_size=c.buffer_size,
+                learning_starts=c.learning_starts, batch_size=c.batch_size, gamma=c.gamma,
+                train_freq=c.train_freq, gradient_steps=c.gradient_steps,
+                target_update_interval=c.target_update_interval,
+                exploration_fraction=c.exploration_fraction,
+                exploration_final_eps=c.exploration_final_eps, max_grad_norm=c.max_grad_norm,
+                policy_kwargs={"net_arch": list(c.net_arch)}, seed=seed, device="cpu",
+                verbose=0)
 
 
 def _zip_bytes(model) -> bytes:
