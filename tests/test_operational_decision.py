@@ -174,7 +174,7 @@ def test_plain_sb3_load_flies_the_evaluated_burns(trained, algo):
     _, ev = _core(P)
     ours = OT.policy_burns(OT.load_policy(path, P, algo), algo, P, ev)
     model = {"ppo": PPO, "dqn": DQN}[algo].load(str(path), device="cpu")
-    venv = OD.DecisionVecEnv(P, N, OT.kind(P, algo), seed=P.operational.seed)
+    venv = OD.DecisionVecEnv(P, N, OT.kind(P, algo), seed=P.operational.seed, algo=algo)
     obs = venv.reset()
     for _ in range(venv.core.K):
         a, _ = model.predict(obs, deterministic=True)
@@ -276,8 +276,8 @@ def test_last_chance_in_the_training_env_removes_the_missed_penalty():
     w_missed unless the forced burn is capped by dv_max; without it, some do."""
     paid = {}
     for lc in (None, -4.3):
-        venv = OD.DecisionVecEnv(P, N, "discrete", seed=P.operational.seed,
-                                 last_chance_log10=lc)
+        venv = OD.DecisionVecEnv(_with_last_chance(P, "dqn", lc), N, "discrete",
+                                 seed=P.operational.seed, algo="dqn")
         venv.reset()
         n_missed = 0
         for _ in range(venv.core.K - 1):
@@ -320,3 +320,18 @@ def test_the_rule_at_the_final_cdm_is_a_waiting_policy_with_the_last_chance(para
     assert fired[:, -1].sum() >= 1 and not fired[:, :-1].any()
     np.testing.assert_array_equal(np.linalg.norm(ours, axis=-1) > 0, fired)
     np.testing.assert_allclose(ours, rule, rtol=1e-9, atol=1e-15)
+
+
+def test_the_env_does_not_fly_a_last_chance_policy_without_it():
+    """Params with a last chance for DQN: an env built without saying whose policy it flies
+    is an error (it would fly that policy without its last chance); PPO's own env, with its
+    discrete head and no last chance, is fine; a head that is not the algorithm's is an
+    error."""
+    lc = _with_last_chance(P, "dqn", -4.3)
+    with pytest.raises(ValueError, match="dqn a last chance.*algo="):
+        OD.DecisionVecEnv(lc, 2, "discrete")
+    assert OD.DecisionVecEnv(lc, 2, "discrete", algo="dqn").last_chance_log10 == -4.3
+    assert OD.DecisionVecEnv(lc, 2, "discrete", algo="ppo").last_chance_log10 is None
+    assert OD.DecisionVecEnv(P, 2, "discrete").last_chance_log10 is None
+    with pytest.raises(ValueError, match="decision head"):
+        OD.DecisionVecEnv(P, 2, "box", algo="dqn")

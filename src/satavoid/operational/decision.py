@@ -102,16 +102,37 @@ def least_burn_rtn(core: OperationalCore, fire, log10_target) -> np.ndarray:
     return core.fuel_cut(dv)
 
 
+def head_kind(learned, algo: str) -> str:
+    """The decision head of `algo`: DQN's is discrete, PPO's `learned.ppo.action`."""
+    return learned.ppo.action if algo == "ppo" else "discrete"
+
+
 class DecisionVecEnv(OperationalVecEnv):
-    """`OperationalVecEnv` with the decision head: kind "box" (PPO) or "discrete" (DQN),
-    and the last chance (`last_chance`) when `last_chance_log10` is set."""
+    """`OperationalVecEnv` with the decision head: kind "box" (PPO) or "discrete" (DQN).
+    algo ("ppo", "dqn"): whose controller it flies, so its last chance
+    (`operational.learned.<algo>.last_chance_log10`, `last_chance`) is applied. Without
+    algo, params that give a last chance to an algorithm with this head are an error (the
+    env would fly that policy without it)."""
 
     def __init__(self, params, n_envs: int, kind: str, seed: int | None = None, ep=None,
-                 fm=None, last_chance_log10: float | None = None):
+                 fm=None, algo: str | None = None):
         super().__init__(params, n_envs, seed=seed, ep=ep, fm=fm)
-        self.kind, self.last_chance_log10 = kind, last_chance_log10
+        self.kind = kind
         self.learned = self.params.operational.learned
         self.action_space = action_space(kind, self.learned)
+        if algo is None:
+            lc = [a for a in ("ppo", "dqn") if getattr(self.learned, a).last_chance_log10
+                  is not None and head_kind(self.learned, a) == kind]
+            if lc:
+                raise ValueError(f"DecisionVecEnv: the params give {', '.join(lc)} a last "
+                                 "chance (operational.learned.<algo>.last_chance_log10); "
+                                 "pass algo= to fly it with it")
+            self.last_chance_log10 = None
+        else:
+            if head_kind(self.learned, algo) != kind:
+                raise ValueError(f"DecisionVecEnv: {algo}'s decision head is "
+                                 f"{head_kind(self.learned, algo)!r}, not {kind!r}")
+            self.last_chance_log10 = getattr(self.learned, algo).last_chance_log10
 
     def _burn(self, actions) -> np.ndarray:
         fire, lt = decode(actions, self.kind, self.learned)

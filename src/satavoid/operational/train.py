@@ -31,7 +31,7 @@ import numpy as np
 
 from satavoid.controllers.model_spec import ModelSpecError, with_spec
 from satavoid.fileio import atomic_write_json, replace_path, write_csv
-from satavoid.operational.decision import DecisionVecEnv, decode
+from satavoid.operational.decision import DecisionVecEnv, decode, head_kind
 from satavoid.operational.env import env_params, features
 
 ALGOS = ("ppo", "dqn")
@@ -55,7 +55,7 @@ def spec_keys(algo: str) -> tuple[str, ...]:
 def kind(params, algo: str) -> str:
     """The decision head of `algo` (decision.KINDS): DQN's is discrete, PPO's
     operational.learned.ppo.action."""
-    return params.operational.learned.ppo.action if algo == "ppo" else "discrete"
+    return head_kind(params.operational.learned, algo)
 
 
 def training_params(params):
@@ -190,8 +190,7 @@ def train(params, algo: str, out_dir: str | Path, *, seed: int | None = None,
     c = getattr(params.operational.learned, algo)
     seed = int(c.seed if seed is None else seed)
     deterministic_torch(params.training.torch_threads)
-    env = DecisionVecEnv(training_params(params), c.n_envs, kind(params, algo),
-                         last_chance_log10=c.last_chance_log10)
+    env = DecisionVecEnv(training_params(params), c.n_envs, kind(params, algo), algo=algo)
     env.seed(params.operational.env.seed)
     model = make_model(params, algo, env, seed)
     rows: list[dict] = []
