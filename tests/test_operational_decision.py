@@ -111,6 +111,7 @@ def test_decode_box_and_discrete():
     ({"validation_seed": 4005}, "operational.learned.validation_seed"),
     ({"validation_events": 0}, "operational.learned.validation_events"),
     ({"dqn": {"last_chance_log10": 0.5}}, "operational.learned.dqn.last_chance_log10"),
+    ({"dqn": {"last_chance_log10": -13.0}}, "operational.learned.dqn.last_chance_log10"),
     # a last-chance target at or above pc_threshold (1e-4) would not clear it
     ({"ppo": {"last_chance_log10": -4.0}}, "operational.learned.ppo.last_chance_log10"),
     ({"dqn": {"last_chance_log10": -3.0}}, "operational.learned.dqn.last_chance_log10"),

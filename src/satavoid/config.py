@@ -861,11 +861,6 @@ class OperationalLearnedConfig(_Model):
                                              for t in self.targets_log10):
             raise _KeyedError("targets_log10", "targets_log10 must be a non-empty "
                               f"list of values in [-12, 0), got {list(self.targets_log10)}")
-        for algo in ("ppo", "dqn"):
-            x = getattr(self, algo).last_chance_log10
-            if x is not None and not -12.0 <= x < 0.0:
-                raise _KeyedError(f"{algo}.last_chance_log10", "last_chance_log10 must be "
-                                  f"null or in [-12, 0), got {x}")
         return self
 
 
@@ -933,10 +928,11 @@ class OperationalConfig(_Model):
         _check_range("v_rel_min_mps", self.v_rel_min_mps, self.v_rel_max_mps)
         for algo in ("ppo", "dqn"):
             x = getattr(self.learned, algo).last_chance_log10
-            if x is not None and 10.0 ** x >= self.pc_threshold:
-                raise _KeyedError(f"learned.{algo}.last_chance_log10", "the last chance's "
-                                  f"target 1e{x} must be below pc_threshold "
-                                  f"({self.pc_threshold}): its burn is there to clear it")
+            if x is not None and not (-12.0 <= x and 10.0 ** x < self.pc_threshold):
+                raise _KeyedError(f"learned.{algo}.last_chance_log10", "last_chance_log10 "
+                                  f"must be null or in [-12, log10 pc_threshold), got {x}: "
+                                  f"its burn is there to clear pc_threshold "
+                                  f"({self.pc_threshold})")
         if self.v_rel_min_mps < self.pc2d_min_vrel_mps:
             raise _KeyedError("v_rel_min_mps", f"v_rel_min_mps ({self.v_rel_min_mps}) is below "
                               f"pc2d_min_vrel_mps ({self.pc2d_min_vrel_mps}): slower "
