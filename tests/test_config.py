@@ -75,6 +75,28 @@ def test_partial_hash_covers_only_its_keys():
     assert tuple(dvc["stages"]["build_blueprints"]["params"]) == keys
 
 
+def test_a_knob_added_off_is_out_of_the_hash_until_set():
+    """operational.learned.<algo>.last_chance_log10 came after runs were recorded: off
+    (None) it leaves the params hash as it was without it; set, it changes the hash, per
+    algorithm; every other None knob still counts."""
+    import hashlib
+    import json
+
+    p = Params()
+    dump = p.model_dump(mode="json")
+    for algo in ("ppo", "dqn"):
+        assert dump["operational"]["learned"][algo].pop("last_chance_log10") is None
+    assert p.hash() == hashlib.sha256(json.dumps(dump, sort_keys=True).encode()).hexdigest()[:16]
+    hashes = {p.hash()}
+    for algo in ("ppo", "dqn"):
+        q = parse_params({"operational": {"learned": {algo: {"last_chance_log10": -4.3}}}})
+        hashes.add(q.hash())
+    assert len(hashes) == 3
+    assert p.training.env_seed is None  # a None knob without the marker stays in the hash
+    assert "env_seed" in json.loads(json.dumps(dump))["training"]
+    assert parse_params({"training": {"env_seed": 7}}).hash() != p.hash()
+
+
 def test_every_dvc_stage_param_exists_in_params_yaml():
     """A params key listed in dvc.yaml that params.yaml lacks stops `dvc repro` mid-run."""
     from pathlib import Path

@@ -89,6 +89,27 @@ PosInt = Annotated[Int, Field(gt=0)]
 NonNegInt = Annotated[Int, Field(ge=0)]
 Seed = Annotated[Int, Field(ge=0, lt=2**63)]
 
+_UNHASHED_WHEN_OFF = "unhashed_when_off"
+
+
+def _off_unhashed() -> Any:
+    """Default None for a knob added after runs were recorded: while it is off (None) it
+    is left out of Params.hash(), so those runs keep their params hash; once set, it
+    counts like any other knob."""
+    return Field(default=None, json_schema_extra={_UNHASHED_WHEN_OFF: True})
+
+
+def _drop_unhashed_off(model: BaseModel, dump: dict[str, Any]) -> None:
+    """Remove from `dump` (model.model_dump(mode="json")) the knobs made with
+    _off_unhashed() that are off, at any depth."""
+    for name, info in type(model).model_fields.items():
+        value = getattr(model, name)
+        if (info.json_schema_extra or {}).get(_UNHASHED_WHEN_OFF) and value is None:
+            dump.pop(name, None)
+        elif isinstance(value, BaseModel) and isinstance(dump.get(name), dict):
+            _drop_unhashed_off(value, dump[name])
+
+
 # epochs the builtin ephemeris (ERFA epv00 / moon98, astropy's `builtin`) is used for
 EPOCH_MIN_UTC = datetime(1950, 1, 1)
 EPOCH_MAX_UTC = datetime(2100, 1, 1)
@@ -803,7 +824,7 @@ class OperationalPPOConfig(_PPOHyper):
     # the last chance (satavoid.operational.decision.last_chance): at the final CDM, a wait
     # while the Pc (burns so far included) is above operational.pc_threshold becomes a burn
     # to 10^this target Pc, in training and in flight; None: off (the policy may wait)
-    last_chance_log10: Float | None = None
+    last_chance_log10: Float | None = _off_unhashed()
 
 
 class OperationalDQNConfig(_DQNHyper):
@@ -822,7 +843,7 @@ class OperationalDQNConfig(_DQNHyper):
     # the last chance (satavoid.operational.decision.last_chance): at the final CDM, a wait
     # while the Pc (burns so far included) is above operational.pc_threshold becomes a burn
     # to 10^this target Pc, in training and in flight; None: off (the policy may wait)
-    last_chance_log10: Float | None = None
+    last_chance_log10: Float | None = _off_unhashed()
 
 
 class OperationalLearnedConfig(_Model):
@@ -1325,6 +1346,7 @@ class Params(_Model):
         entries count, so an output that depends on part of the params (the blueprints)
         does not change when an unrelated knob does. An unknown key is an error."""
         full = self.model_dump(mode="json")
+        _drop_unhashed_off(self, full)
         if keys is not None:
             sub: dict[str, Any] = {}
             for key in keys:
