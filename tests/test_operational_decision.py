@@ -175,7 +175,13 @@ def test_plain_sb3_load_flies_the_evaluated_burns(trained, algo):
     _, ev = _core(P)
     ours = OT.policy_burns(OT.load_policy(path, P, algo), algo, P, ev)
     model = {"ppo": PPO, "dqn": DQN}[algo].load(str(path), device="cpu")
-    venv = OD.DecisionVecEnv(P, N, OT.kind(P, algo), seed=P.operational.seed, algo=algo)
+    _assert_env_flies(model, P, algo, ours)
+
+
+def _assert_env_flies(model, params, algo, ours):
+    """`model` flown through the decision VecEnv built from `params` gives the burns `ours`."""
+    venv = OD.DecisionVecEnv(params, N, OT.kind(params, algo), seed=params.operational.seed,
+                             algo=algo)
     obs = venv.reset()
     for _ in range(venv.core.K):
         a, _ = model.predict(obs, deterministic=True)
@@ -321,6 +327,26 @@ def test_the_rule_at_the_final_cdm_is_a_waiting_policy_with_the_last_chance(para
     assert fired[:, -1].sum() >= 1 and not fired[:, :-1].any()
     np.testing.assert_array_equal(np.linalg.norm(ours, axis=-1) > 0, fired)
     np.testing.assert_allclose(ours, rule, rtol=1e-9, atol=1e-15)
+
+
+def test_plain_sb3_load_of_a_last_chance_model_flies_its_burns(tmp_path):
+    """A DQN trained with the last chance, loaded by plain SB3 and flown through the
+    decision VecEnv built from its params, reproduces what the evaluation flies, forced
+    final-CDM burns included; the same network flown without the last chance differs."""
+    from stable_baselines3 import DQN
+
+    lc = _with_last_chance(P, "dqn", -4.3)
+    OT.train(lc, "dqn", tmp_path / "dqn", log_mlflow=False, progress=False)
+    path = tmp_path / "dqn" / "model.zip"
+    _, ev = _core(P)
+    ours = OT.policy_burns(OT.load_policy(path, lc, "dqn"), "dqn", lc, ev)
+    model = DQN.load(str(path), device="cpu")
+    _assert_env_flies(model, lc, "dqn", ours)
+    bare = OT.policy_burns(model, "dqn", P, ev)
+    np.testing.assert_array_equal(bare[:, :-1], ours[:, :-1])
+    fired = np.linalg.norm(ours[:, -1], axis=-1) > 0
+    forced = fired & (np.linalg.norm(bare[:, -1], axis=-1) == 0)
+    assert forced.any()  # the last chance fired where the network waited
 
 
 def test_the_env_does_not_fly_a_last_chance_policy_without_it():
