@@ -175,6 +175,24 @@ def test_metrics_have_intervals(rec):
     assert m["optimal"]["dv_ratio_to_oracle"]["ratio"] == pytest.approx(1.0)
 
 
+def test_a_controllers_ratio_interval_does_not_depend_on_the_others(rec):
+    """The delta-v / oracle bootstrap is paired: evaluating fewer controllers, or the same
+    ones in another order, leaves every controller's interval exactly as it was (a shared
+    generator drawn in turn once moved PPO's interval when a controller was added)."""
+    r = {k: {f: v for f, v in d.items() if f != "dv_rows"} for k, d in rec.items()}
+    full = metrics(r, CFG)
+    assert full["rule_based"]["dv_ratio_to_oracle"]["ci95"][0] > 1.0  # a real interval
+    for names in (["optimal", "rule_based"], ["impulsive", "rule_based", "optimal"],
+                  list(reversed(list(r)))):
+        part = metrics({k: r[k] for k in names}, CFG)
+        for k in names:
+            assert part[k]["dv_ratio_to_oracle"] == full[k]["dv_ratio_to_oracle"], (names, k)
+    short = {k: {f: v[:-1] for f, v in d.items()} for k, d in r.items()}
+    short["optimal"] = r["optimal"]
+    with pytest.raises(ValueError, match="'no_action' has"):
+        metrics(short, CFG)
+
+
 # ------------------------------------------------------------------ determinism
 def test_determinism_and_chunk_independence(ev):
     a = S.generate(CFG, np.arange(5, 9))

@@ -255,10 +255,16 @@ def _mean(x):
 
 def metrics(records, cfg, seed: int = 0) -> dict:
     """Operational metrics per controller with 95 % intervals (Wilson for rates, Student t
-    for means, a seeded bootstrap over events for the delta-v ratio to the oracle)."""
+    for means, a seeded bootstrap over events for the delta-v ratio to the oracle). The
+    bootstrap is paired: one set of event resamples, drawn from `seed` alone, serves every
+    controller, so a controller's interval does not depend on which others are evaluated
+    or in what order."""
     out = {}
     oracle = records.get("optimal")
-    rng = np.random.default_rng(seed)
+    idx = None
+    if oracle is not None and oracle["dv_mps"].sum() > 0:
+        n = len(oracle["dv_mps"])
+        idx = np.random.default_rng(seed).integers(0, n, (cfg.bootstrap_resamples, n))
     for c, r in records.items():
         man = r["manoeuvres"] > 0
         m = {
@@ -275,9 +281,11 @@ def metrics(records, cfg, seed: int = 0) -> dict:
             "dv_cmps_per_manoeuvring_event": _mean(r["dv_mps"][man] * 100.0),
             "box_violations": _rate(r["box_violation"]),
         }
-        if oracle is not None and oracle["dv_mps"].sum() > 0:
+        if idx is not None:
             a, b = r["dv_mps"], oracle["dv_mps"]
-            idx = rng.integers(0, len(a), (cfg.bootstrap_resamples, len(a)))
+            if len(a) != len(b):
+                raise ValueError(f"controller {c!r} has {len(a)} events, the oracle "
+                                 f"{len(b)}: the delta-v ratio pairs them event by event")
             boots = a[idx].sum(1) / np.maximum(b[idx].sum(1), 1e-300)
             m["dv_ratio_to_oracle"] = {"ratio": float(a.sum() / b.sum()),
                                        "ci95": [float(np.percentile(boots, 2.5)),
