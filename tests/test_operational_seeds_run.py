@@ -130,3 +130,27 @@ def _zombie_or_alive(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def test_a_failed_pool_stops_its_workers_and_no_other_child(tmp_path):
+    """`_train_pool` interrupted or failing stops the pool's own workers, not every child
+    of the calling process (it once terminated all of `multiprocessing.active_children()`)."""
+    import multiprocessing
+    import time
+
+    import pytest
+
+    from satavoid.config import ConfigError
+
+    bystander = multiprocessing.get_context("spawn").Process(target=time.sleep, args=(120,))
+    others = set(multiprocessing.active_children())  # other tests' children, if any
+    bystander.start()
+    try:
+        with pytest.raises(ConfigError):  # the worker cannot read the params file
+            SD._train_pool([(str(tmp_path / "missing.yaml"), "ppo", 1, str(tmp_path / "o"))],
+                           1)
+        assert bystander.is_alive(), "the pool stopped a child that was not its own"
+        assert set(multiprocessing.active_children()) - others == {bystander}  # worker gone
+    finally:
+        bystander.terminate()
+        bystander.join(10)

@@ -94,9 +94,8 @@ def _train_pool(jobs_list: list[tuple], jobs: int) -> list[dict]:
     """`_train_one` over `jobs_list`, `jobs` processes at once. Interrupted (Ctrl-C, or a
     SIGTERM to this process alone, which the workers do not see), the workers are stopped
     rather than waited for: their trainings write into temporary folders that the next run
-    removes, and a finished seed's folder is reused."""
-    import multiprocessing
-
+    removes, and a finished seed's folder is reused. Only this pool's workers are stopped:
+    other children of the calling process (another pool, a server) are left alone."""
     from satavoid.tracking import sigterm_raises
 
     ex = ProcessPoolExecutor(jobs, mp_context=get_context("spawn"),
@@ -105,10 +104,14 @@ def _train_pool(jobs_list: list[tuple], jobs: int) -> list[dict]:
         with sigterm_raises():
             out = list(ex.map(_train_one, jobs_list))
     except BaseException:
+        # the executor's own processes (its `_processes`, the one handle CPython gives
+        # before 3.14's terminate_workers), taken before shutdown() drops them
+        workers = list((getattr(ex, "_processes", None) or {}).values())
         ex.shutdown(wait=False, cancel_futures=True)
-        for p in multiprocessing.active_children():
-            p.terminate()
-        for p in multiprocessing.active_children():
+        for p in workers:
+            if p.is_alive():
+                p.terminate()
+        for p in workers:
             p.join(10)
         raise
     ex.shutdown()
