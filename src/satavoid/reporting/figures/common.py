@@ -26,7 +26,7 @@ from satavoid.reporting.tables import display_name, order_controllers  # noqa: E
 _CB = sns.color_palette("colorblind", 10)
 COLORS: dict[str, Any] = {"ppo": _CB[0], "dqn": _CB[1], "rule_based": _CB[2],
                           "impulsive": "#8c564b", "no_action": _CB[7], "optimal": _CB[4],
-                          "rule_final_cdm": _CB[6]}
+                          "rule_final_cdm": _CB[9]}
 SUCCESS_COLOR = _CB[2]
 COLLISION_COLOR = _CB[3]
 OUTCOME_COLORS: dict[str, Any] = {"success": _CB[2], "timeout": _CB[8],
