@@ -196,16 +196,35 @@ stages:
   train_operational_ppo:
     meta: {minutes: 33}  # satavoid repro's scheduling estimate
     cmd: python pipeline/train_operational.py ppo
+    # every satavoid module a training loads (tests/test_stage_deps.py checks it), file by
+    # file in operational/ so that report.py and cdm_out.py edits do not retrain
     deps: &operational_train_deps
       - pipeline/train_operational.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
       - src/satavoid/cli.py
       - src/satavoid/config.py
       - src/satavoid/fileio.py
       - src/satavoid/tracking.py
       - src/satavoid/determinism.py
+      - src/satavoid/controllers/__init__.py
+      - src/satavoid/controllers/base.py
+      - src/satavoid/controllers/impulsive.py
+      - src/satavoid/controllers/learned.py
       - src/satavoid/controllers/model_spec.py
-      - src/satavoid/env/vec_env.py
-      - src/satavoid/operational  # train, env, decision, scenario, burns; selection's evaluate
+      - src/satavoid/controllers/rule_based.py
+      - src/satavoid/env
+      - src/satavoid/scenario
+      - src/satavoid/operational/__init__.py
+      - src/satavoid/operational/burns.py
+      - src/satavoid/operational/controllers.py
+      - src/satavoid/operational/decision.py
+      - src/satavoid/operational/env.py
+      - src/satavoid/operational/evaluate.py
+      - src/satavoid/operational/scenario.py
+      - src/satavoid/operational/seeds.py
+      - src/satavoid/operational/selection.py
+      - src/satavoid/operational/train.py
       - src/satavoid/astro
       - src/satavoid/risk
     params: &operational_train_params
@@ -225,11 +244,23 @@ stages:
   evaluate_operational:
     meta: {minutes: 7}  # satavoid repro's scheduling estimate
     cmd: python pipeline/evaluate_operational.py
-    deps:
+    deps:  # every satavoid module it loads (tests/test_stage_deps.py checks it)
       - pipeline/evaluate_operational.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
       - src/satavoid/cli.py
       - src/satavoid/config.py
       - src/satavoid/fileio.py
+      - src/satavoid/controllers/__init__.py
+      - src/satavoid/controllers/base.py
+      - src/satavoid/controllers/impulsive.py
+      - src/satavoid/controllers/learned.py
+      - src/satavoid/controllers/model_spec.py
+      - src/satavoid/controllers/rule_based.py
+      - src/satavoid/env
+      - src/satavoid/scenario
+      - src/satavoid/evaluation/__init__.py
+      - src/satavoid/evaluation/metrics.py
       - src/satavoid/operational
       - src/satavoid/astro
       - src/satavoid/risk
