@@ -36,7 +36,7 @@ if what == "evaluate":
     from satavoid.operational.evaluate import CLASSICAL
     from satavoid.operational.report import run_stage
     ms = dict(m.split("=") for m in models)
-    run_stage(params, out_dir=out, n_events=%d, controllers=CLASSICAL + tuple(ms),
+    run_stage(params, out_dir=out, n_events=N_EVENTS, controllers=CLASSICAL + tuple(ms),
               progress=False, models=ms)
 else:
     from satavoid.operational.train import train
@@ -44,7 +44,7 @@ else:
 files = sorted({m.__file__ for n, m in list(sys.modules.items())
                 if n.split(".")[0] == "satavoid" and getattr(m, "__file__", None)})
 print("MODULES " + json.dumps(files))
-""" % N
+""".replace("N_EVENTS", str(N))
 
 
 def _covered(rel: str, deps: list[str]) -> bool:
