@@ -166,7 +166,8 @@ def metrics_table(m: Mapping[str, Mapping[str, Any]], cfg, events: int) -> Table
     cols = [Column(c.key, c.header.replace("1e-4", thr), c.kind) for c in TABLE_COLUMNS]
     notes = [
         "95% intervals: Wilson (rates), Student t (means), paired bootstrap over events (Δv "
-        "ratio to the oracle; the same resamples for every controller). pc_final: the flown trajectory's Pc on the final CDM. Missed: "
+        "ratio to the oracle; the same resamples for every controller). pc_final: the flown "
+        "trajectory's Pc on the final CDM. Missed: "
         f"pc_final > {thr}; unnecessary: manoeuvred although the no-action final-CDM Pc "
         f"was below {thr}; lead time: of the first manoeuvre, manoeuvring events only.",
     ]
