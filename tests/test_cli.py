@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.metadata
+import json
 import os
 import re
 import shutil
@@ -200,6 +201,51 @@ def test_a_later_module_adds_a_subcommand_in_a_few_lines(capsys):
     finally:
         SUBCOMMANDS.pop("replay-demo", None)
         SUBCOMMANDS.pop("lazy-demo", None)
+
+
+def _fresh(code: str) -> str:
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, cwd=REPO)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_extensions_register_exactly_the_subcommands_they_are_listed_with():
+    """EXTENSIONS is what `satavoid <name>` uses to import only the extension it needs: it
+    must name every subcommand each module registers, and nothing else."""
+    got = json.loads(_fresh(
+        "import importlib, json; from satavoid import cli; out = {}\n"
+        "for m in cli.EXTENSIONS:\n"
+        "    before = set(cli.SUBCOMMANDS); importlib.import_module(m)\n"
+        "    out[m] = sorted(set(cli.SUBCOMMANDS) - before)\n"
+        "print(json.dumps(out))"))
+    from satavoid.cli import EXTENSIONS
+    assert got == {m: sorted(names) for m, names in EXTENSIONS.items()}
+
+
+OP_EVAL, ROBUST = "satavoid.operational.evaluate", "satavoid.evaluation.robustness"
+
+
+@pytest.mark.parametrize("argv, loaded", [
+    (["report", "--help"], []),
+    (["operational-train", "--help"], []),
+    (["operational-eval", "--help"], [OP_EVAL]),  # its options come from there
+    (["evaluate-robustness", "--help"], [ROBUST]),
+    (["repro", "--help"], ["satavoid.repro"]),
+    (["--help"], [OP_EVAL, ROBUST, "satavoid.repro", "satavoid.sweep.cli"]),
+])
+def test_a_subcommand_imports_no_other_subcommands_code(argv, loaded):
+    """A stage (`satavoid <name>`) loads its own code only: neither the extensions that
+    register other subcommands nor the modules other subcommands' options import (before,
+    every stage loaded the operational evaluation, the sweep engine and the scheduler, so
+    none of its dvc.yaml deps lists could be complete)."""
+    got = json.loads(_fresh(
+        "import contextlib, io, json, sys; from satavoid import cli\n"
+        f"with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+        f"    cli.main({argv!r})\n"
+        "mods = ['satavoid.operational.evaluate', *cli.EXTENSIONS]\n"
+        "print(json.dumps(sorted(m for m in mods if m in sys.modules)))"))
+    assert got == sorted(loaded)
 
 
 def test_a_params_error_is_one_clean_message(tmp_path, capsys):

@@ -23,8 +23,11 @@ implements it:
 
 A run given as "module:function" is imported only when its subcommand runs, which keeps
 `satavoid --help` fast; it receives the parsed `argparse.Namespace` (with `params`). A
-module that registers its own subcommands is listed in EXTENSION_MODULES, imported before
-the command line is parsed (so its top-level imports must stay light).
+module that registers its own subcommands is listed in EXTENSIONS with the names it
+registers. `satavoid <name> ...` builds the parser of that one subcommand and imports only
+the extension that registers it (if any): a pipeline stage loads its own code and nothing
+else, which is what dvc.yaml's deps list (.ci/check_deps.py holds them against what each
+stage loads). `satavoid --help`, or a name not known, imports every extension.
 """
 
 from __future__ import annotations
@@ -42,9 +45,13 @@ from typing import Any
 from satavoid import __version__
 
 PROG = "satavoid"
-# modules that call `register` at import (e.g. "satavoid.sweep.cli"); imported by main()
-EXTENSION_MODULES: tuple[str, ...] = ("satavoid.evaluation.robustness", "satavoid.sweep.cli",
-                                      "satavoid.repro")
+# modules that call `register` at import -> the subcommands each registers (a test holds
+# this against what importing them registers)
+EXTENSIONS: dict[str, tuple[str, ...]] = {"satavoid.evaluation.robustness":
+                                          ("evaluate-robustness",),
+                                          "satavoid.sweep.cli": ("sweep",),
+                                          "satavoid.repro": ("repro",)}
+EXTENSION_MODULES: tuple[str, ...] = tuple(EXTENSIONS)
 PARAMS_HELP = ("params file (default: ./params.yaml, else the source checkout's params.yaml, "
                "else the defaults packaged with satavoid)")
 
@@ -88,9 +95,19 @@ def _runner(sub: Subcommand) -> Callable[[argparse.Namespace], int | None]:
     return getattr(importlib.import_module(module), attr)
 
 
-def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
-    for module in EXTENSION_MODULES:
-        importlib.import_module(module)
+def build_parser(prog: str = PROG, only: str | None = None) -> argparse.ArgumentParser:
+    """The command line; with `only` a registered subcommand's name (or one an extension
+    registers), that subcommand alone, importing no other extension and configuring no
+    other subcommand (some options functions import their module)."""
+    if only is not None and only not in SUBCOMMANDS:
+        owner = [m for m, names in EXTENSIONS.items() if only in names]
+        for module in owner:
+            importlib.import_module(module)
+        if only not in SUBCOMMANDS:
+            only = None
+    if only is None:
+        for module in EXTENSION_MODULES:
+            importlib.import_module(module)
     ap = argparse.ArgumentParser(
         prog=prog,
         description="Reproducible pipeline for autonomous satellite collision avoidance in "
@@ -99,7 +116,7 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
         "./params.yaml, else the source checkout's params.yaml, else the packaged defaults.")
     ap.add_argument("--version", action="version", version=f"{prog} {__version__}")
     subs = ap.add_subparsers(dest="command", metavar="<subcommand>")
-    for sub in SUBCOMMANDS.values():
+    for sub in SUBCOMMANDS.values() if only is None else (SUBCOMMANDS[only],):
         sp = subs.add_parser(sub.name, help=sub.help, description=sub.description or sub.help)
         sp.add_argument("--params", default=sub.params_default, metavar="PATH",
                         help=sub.params_help)
@@ -112,7 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     """Run `satavoid <argv>`; returns the exit status (2: usage or params error)."""
     from satavoid.config import ConfigError
 
-    ap = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # the subcommand is the first word (the top level has only --help and --version)
+    first = argv[0] if argv and not argv[0].startswith("-") else None
+    ap = build_parser(only=first)
     args = ap.parse_args(argv)
     if args.command is None:
         ap.print_usage(sys.stderr)

@@ -1,4 +1,4 @@
-"""`satavoid sweep`: registered at import (listed in satavoid.cli.EXTENSION_MODULES); light
+"""`satavoid sweep`: registered at import (listed in satavoid.cli.EXTENSIONS); light
 imports only, the work is in satavoid.sweep.runner."""
 
 from __future__ import annotations
