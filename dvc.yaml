@@ -9,6 +9,9 @@ stages:
     deps:
       - pipeline/fetch_tle.py
       - src/satavoid/cli.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
+      - src/satavoid/astro/__init__.py
       - src/satavoid/config.py
       - src/satavoid/fileio.py
       - src/satavoid/astro/tle.py
@@ -25,6 +28,8 @@ stages:
     deps:
       - pipeline/build_blueprints.py
       - src/satavoid/cli.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
       - src/satavoid/fileio.py
       - src/satavoid/config.py  # the manifest's params hash covers the code's defaults
       - src/satavoid/scenario
@@ -46,6 +51,12 @@ stages:
     deps:
       - pipeline/train_ppo.py
       - src/satavoid/cli.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
+      - src/satavoid/controllers/__init__.py
+      - src/satavoid/controllers/base.py
+      - src/satavoid/controllers/impulsive.py
+      - src/satavoid/controllers/rule_based.py
       - src/satavoid/config.py
       - src/satavoid/risk
       - src/satavoid/fileio.py
@@ -84,6 +95,12 @@ stages:
     deps:
       - pipeline/train_dqn.py
       - src/satavoid/cli.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
+      - src/satavoid/controllers/__init__.py
+      - src/satavoid/controllers/base.py
+      - src/satavoid/controllers/impulsive.py
+      - src/satavoid/controllers/rule_based.py
       - src/satavoid/config.py
       - src/satavoid/risk
       - src/satavoid/fileio.py
@@ -121,6 +138,8 @@ stages:
     deps:
       - pipeline/evaluate.py
       - src/satavoid/cli.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
       - src/satavoid/config.py
       - src/satavoid/risk
       - src/satavoid/fileio.py
@@ -161,6 +180,15 @@ stages:
     deps:
       - pipeline/report.py
       - src/satavoid/cli.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
+      - src/satavoid/astro/__init__.py
+      - src/satavoid/astro/constants.py
+      - src/satavoid/astro/dynamics.py
+      - src/satavoid/env/__init__.py
+      - src/satavoid/env/reward.py
+      - src/satavoid/evaluation/__init__.py
+      - src/satavoid/evaluation/metrics.py
       - src/satavoid/config.py
       - src/satavoid/fileio.py
       - src/satavoid/tracking.py
@@ -297,6 +325,9 @@ stages:
     deps:
       - pipeline/evaluate_robustness.py
       - src/satavoid/cli.py
+      - src/satavoid/__init__.py
+      - src/satavoid/simd.py
+      - src/satavoid/tracking.py
       - src/satavoid/config.py
       - src/satavoid/fileio.py
       - src/satavoid/determinism.py

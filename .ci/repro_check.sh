@@ -2,8 +2,9 @@
 # Runs the small-profile DAG twice from scratch (fresh clones, no run cache), run a with
 # `dvc repro` (stage by stage) and run b with `satavoid repro --jobs 2` (make repro's
 # scheduler: independent stages at once), and checks that metrics.json, the blueprints and
-# the telemetry contents are identical, and that `dvc status` is clean afterwards (dvc.yaml
-# and the code agree).
+# the telemetry contents are identical, that `dvc status` is clean afterwards (dvc.yaml
+# and the code agree), and that each stage of run a loaded no satavoid module outside its
+# dvc.yaml deps (.ci/modules_probe, .ci/check_deps.py).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 work=$(mktemp -d)
@@ -17,6 +18,10 @@ smoke_run() {  # one smoke DAG run from a fresh clone into $work/$1
   export PATH="$work/$run/.venv/bin:$PATH"
   python pipeline/apply_profile.py params-smoke.yaml --set "tle.snapshot_dir=$snapshot"
   export MLFLOW_TRACKING_URI="sqlite:///$work/$run/mlflow.db"
+  if [ "$run" = a ]; then  # each stage records the satavoid modules it loads (check_deps.py)
+    mkdir -p "$work/modules"
+    export SATAVOID_MODULES_LOG="$work/modules" PYTHONPATH="$root/.ci/modules_probe"
+  fi
   t0=$(date +%s)
   if [ "$run" = b ]; then  # the scheduler of `make repro`: independent stages at once
     satavoid repro --jobs 2 --force --no-run-cache
@@ -47,6 +52,9 @@ done
 export PATH="$root/.venv/bin:$PATH"
 cd "$root"
 python "$root/.ci/compare_runs.py" "$work/a" "$work/b"
+
+echo "-- every satavoid module each stage loaded in run a is one of its dvc.yaml deps"
+python "$root/.ci/check_deps.py" "$work/a" "$work/modules"
 
 echo "-- dvc push from run a, dvc pull into a fresh clone (the default remote works as is)"
 (cd "$work/a" && dvc push -q)

@@ -25,8 +25,8 @@ SMALL = {"ppo": {"total_timesteps": 1344, "n_envs": 4, "rollout_episodes": 2, "b
 
 # the stage's own calls in a fresh interpreter (satavoid.cli's operational-train: resolve_params
 # then train; operational-eval: resolve_params then report.run_stage); the satavoid modules
-# loaded by the end are the stage's code. (The CLI also imports its EXTENSION_MODULES to
-# register their subcommands: definitions only, not run by these stages.)
+# loaded by the end are the stage's code. This runs the trainings with the last chance on,
+# which the smoke DAG of the CI's check (.ci/check_deps.py, every stage) does not.
 PROBE = """
 import json, sys
 from satavoid.config import resolve_params
@@ -48,7 +48,13 @@ print("MODULES " + json.dumps(files))
 
 
 def _covered(rel: str, deps: list[str]) -> bool:
-    return any(rel == d or rel.startswith(d.rstrip("/") + "/") for d in deps)
+    """.ci/check_deps.py's rule (the CI's check of every stage on the smoke DAG)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("check_deps", ROOT / ".ci" / "check_deps.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.covered(rel, deps)
 
 
 def _probe(tmp: Path, *args: str) -> list[str]:
@@ -106,3 +112,31 @@ def test_every_module_the_operational_evaluation_loads_is_a_stage_dependency(run
     assert {"pipeline/evaluate_operational.py", "src/satavoid/cli.py"} <= set(deps)
     missing = [f for f in rel if not _covered(f, deps)]
     assert not missing, f"evaluate_operational loads {missing}, not in its dvc.yaml deps"
+
+
+def test_the_ci_check_fails_on_a_missing_dep_and_on_a_stage_without_records(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("check_deps", ROOT / ".ci" / "check_deps.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    stages = {"a": {"cmd": "python pipeline/a.py x", "deps": ["src/satavoid/env", "b.py"]},
+              "b": {"cmd": "python pipeline/b.py", "deps": ["src/satavoid/simd.py"]}}
+    (tmp_path / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}))
+    log = tmp_path / "log"
+    log.mkdir()
+
+    def rec(name, argv, files):
+        mods = [f"/elsewhere/src/{f}" for f in files]  # an editable install's checkout
+        (log / f"{name}.json").write_text(json.dumps({"argv": argv, "cwd": str(tmp_path),
+                                                      "modules": mods}))
+
+    rec("1", ["pipeline/a.py", "x"], ["satavoid/env/core.py"])
+    assert mod.main(tmp_path, log) == 1  # stage b has no record
+    rec("2", ["pipeline/b.py"], ["satavoid/simd.py"])
+    assert mod.main(tmp_path, log) == 0
+    rec("3", ["pipeline/a.py", "x"], ["satavoid/envx.py"])  # not inside src/satavoid/env
+    assert mod.main(tmp_path, log) == 1
+    (log / "3.json").unlink()
+    rec("4", ["pipeline/c.py"], [])  # no stage runs this
+    assert mod.main(tmp_path, log) == 1
