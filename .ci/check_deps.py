@@ -15,6 +15,14 @@ from pathlib import Path
 import yaml
 
 
+def package_path(file: str) -> str:
+    """A loaded module's file as src/satavoid/..., wherever the package was imported from
+    (the CI clones share the checkout's editable install)."""
+    parts = Path(file).resolve().parts
+    i = max(i for i in range(len(parts) - 1) if parts[i] == "src" and parts[i + 1] == "satavoid")
+    return "/".join(parts[i:])
+
+
 def covered(rel: str, deps: list[str]) -> bool:
     return any(rel == d or rel.startswith(d.rstrip("/") + "/") for d in deps)
 
@@ -31,13 +39,7 @@ def main(project: Path, log: Path) -> int:
             print(f"FAIL: {f.name}: {cmd!r} is no stage's cmd in dvc.yaml")
             return 1
         seen.setdefault(name, set())
-        for m in rec["modules"]:
-            # the package's own path (src/satavoid/...), wherever it was imported from (the
-            # CI clones share the checkout's editable install)
-            parts = Path(m).resolve().parts
-            i = max(i for i in range(len(parts) - 1)
-                    if parts[i] == "src" and parts[i + 1] == "satavoid")
-            seen[name].add("/".join(parts[i:]))
+        seen[name].update(package_path(m) for m in rec["modules"])
     bad = 0
     for name, s in stages.items():
         if name not in seen:

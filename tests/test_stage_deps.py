@@ -47,14 +47,18 @@ print("MODULES " + json.dumps(files))
 """.replace("N_EVENTS", str(N))
 
 
-def _covered(rel: str, deps: list[str]) -> bool:
-    """.ci/check_deps.py's rule (the CI's check of every stage on the smoke DAG)."""
+def _check_deps():
+    """.ci/check_deps.py (the CI's check of every stage on the smoke DAG): its rules."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("check_deps", ROOT / ".ci" / "check_deps.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
-    return mod.covered(rel, deps)
+    return mod
+
+
+def _covered(rel: str, deps: list[str]) -> bool:
+    return _check_deps().covered(rel, deps)
 
 
 def _probe(tmp: Path, *args: str) -> list[str]:
@@ -63,9 +67,7 @@ def _probe(tmp: Path, *args: str) -> list[str]:
                        capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     line = next(x for x in r.stdout.splitlines() if x.startswith("MODULES "))
-    src, root = (ROOT / "src").resolve(), ROOT.resolve()
-    loaded = [Path(f).resolve() for f in json.loads(line[len("MODULES "):])]
-    return [f.relative_to(root).as_posix() for f in loaded if src in f.parents]
+    return [_check_deps().package_path(f) for f in json.loads(line[len("MODULES "):])]
 
 
 def _deps(stage: str) -> list[str]:
@@ -115,11 +117,7 @@ def test_every_module_the_operational_evaluation_loads_is_a_stage_dependency(run
 
 
 def test_the_ci_check_fails_on_a_missing_dep_and_on_a_stage_without_records(tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("check_deps", ROOT / ".ci" / "check_deps.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = _check_deps()
     stages = {"a": {"cmd": "python pipeline/a.py x", "deps": ["src/satavoid/env", "b.py"]},
               "b": {"cmd": "python pipeline/b.py", "deps": ["src/satavoid/simd.py"]}}
     (tmp_path / "dvc.yaml").write_text(yaml.safe_dump({"stages": stages}))
