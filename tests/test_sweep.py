@@ -444,7 +444,11 @@ def test_committed_sweep_files_load():
     p = recipe.trials[0].params()
     c = p.training.ppo
     assert (c.threat_gate, c.action_scale, c.urgency_tca_s, c.encounter_plane) == (
-        None, 1.0, None, False)  # the paper's head
+        None,
+        1.0,
+        None,
+        False,
+    )  # the paper's head
     assert p.training.curriculum[-1].debris_radius_m == 100.0 and p.profile == "paper"
     assert not {t.trial_id for t in recipe.trials} & {t.trial_id for t in paper.trials}
 
@@ -500,6 +504,92 @@ def test_summary_rows_against_hand_computation():
     rows = stats.summarize(recs, ("ppo",), ("success_rate",), "b", reps=300)
     a = next(r for r in rows if r["setting"] == "a")
     assert a["poi"] == 1.0 and a["reference"] == "b/ppo"
+
+
+def _scored_records(spec, rng_seed=5):
+    rng = np.random.default_rng(rng_seed)
+    return {
+        t.trial_id: {
+            "trial_id": t.trial_id,
+            "setting": t.setting,
+            "seed": t.seed,
+            "status": "done",
+            "metrics": {
+                c: {"success_rate": float(rng.uniform()), "avg_delta_v_mps": float(rng.uniform())}
+                for c in ("ppo", "rule_based", "no_action")
+            },
+        }
+        for t in spec.trials
+    }
+
+
+def test_a_rows_interval_does_not_depend_on_the_other_rows():
+    recs = [
+        {
+            "setting": st,
+            "seed": s,
+            "status": "done",
+            "metrics": {
+                "ppo": {"success_rate": v, "avg_delta_v_mps": 10 * v},
+                "rule_based": {"success_rate": 0.5, "avg_delta_v_mps": 3.0},
+            },
+        }
+        for st, vals in (("a", (0.9, 0.2, 0.6, 0.7, 0.1)), ("b", (0.3, 0.8, 0.4, 0.95, 0.5)))
+        for s, v in enumerate(vals)
+    ]
+    both = stats.summarize(recs, ("ppo",), ("success_rate", "avg_delta_v_mps"), "rule_based", 500)
+    key = ("b", "ppo", "success_rate")
+    row = next(r for r in both if (r["setting"], r["controller"], r["metric"]) == key)
+    assert row["mean_lo"] < row["mean"] < row["mean_hi"] and row["poi_lo"] < row["poi_hi"]
+    alone = stats.summarize(
+        [r for r in recs if r["setting"] == "b"], ("ppo",), ("success_rate",), "rule_based", 500
+    )
+    reordered = stats.summarize(
+        recs[::-1], ("ppo",), ("avg_delta_v_mps", "success_rate"), "rule_based", 500
+    )
+    for rows in (alone, reordered):
+        other = next(r for r in rows if (r["setting"], r["controller"], r["metric"]) == key)
+        assert other == row  # every interval too, not just the points
+
+
+def test_summary_only_recomputes_from_the_kept_records_when_the_trials_are_gone(tmp_path):
+    import satavoid.sweep.cli  # noqa: F401  (registers `sweep`)
+    from satavoid.cli import main
+
+    path = write_sweep(tmp_path)
+    spec = load_sweep(path)
+    recs = _scored_records(spec)
+    stats.write_summary(spec, recs)
+    first = {f: (spec.report_dir / f).read_bytes() for f in ("summary.json", "summary.md")}
+    kept = json.loads(first["summary.json"])["records"]
+    assert len(kept) == len(spec.trials)
+    assert all(set(r["metrics"]) == {"ppo", "rule_based"} for r in kept)  # what it summarises
+    assert not runner.results_dir(spec).exists()
+    assert main(["sweep", str(path), "--summary-only"]) == 0
+    assert {f: (spec.report_dir / f).read_bytes() for f in first} == first
+    # a trial record on disk wins over the kept one
+    t = spec.trials[0]
+    runner.results_dir(spec).mkdir(parents=True)
+    new = {
+        **recs[t.trial_id],
+        "metrics": {
+            c: {"success_rate": 0.0, "avg_delta_v_mps": 9.0} for c in ("ppo", "rule_based")
+        },
+    }
+    (runner.results_dir(spec) / f"{t.trial_id}.json").write_text(json.dumps(new))
+    assert main(["sweep", str(path), "--summary-only"]) == 0
+    rows = json.loads((spec.report_dir / "summary.json").read_text())["rows"]
+    row = next(
+        r
+        for r in rows
+        if (r["setting"], r["controller"], r["metric"]) == (t.setting, "ppo", "avg_delta_v_mps")
+    )
+    assert row["worst"] == 9.0 and row["worst_seed"] == t.seed
+    # another sweep's summary is not read
+    shutil.rmtree(runner.results_dir(spec))
+    doc = json.loads((spec.report_dir / "summary.json").read_text())
+    (spec.report_dir / "summary.json").write_text(json.dumps({**doc, "sweep": "other"}))
+    assert main(["sweep", str(path), "--summary-only"]) == 1
 
 
 def _fake_trial(payload):

@@ -74,17 +74,26 @@ def _run(args: argparse.Namespace) -> int:
             )
         return 0
     if args.summary_only:
-        from satavoid.sweep.stats import write_summary
+        from satavoid.sweep.stats import summary_records, write_summary
 
-        recs = read_records(spec)
+        # the trial records, and for a trial whose folder is gone, the scores the last
+        # summary kept of it
+        on_disk = read_records(spec)
+        kept = {k: v for k, v in summary_records(spec).items() if k not in on_disk}
+        recs = {**kept, **on_disk}
         if not recs:
             print(
-                f"satavoid sweep: error: no trial records under {spec.out_dir / 'results'}",
+                f"satavoid sweep: error: no trial records under {spec.out_dir / 'results'}, "
+                f"and no kept records in {spec.report_dir / 'summary.json'}",
                 file=sys.stderr,
             )
             return 1
         write_summary(spec, recs)
-        print(f"summary of {len(recs)} recorded trials -> {spec.report_dir}")
+        print(
+            f"summary of {len(recs)} recorded trials ({len(on_disk)} from "
+            f"{spec.out_dir / 'results'}, {len(kept)} kept in the last summary) -> "
+            f"{spec.report_dir}"
+        )
         return 0
     from satavoid.tracking import TrackingError
 

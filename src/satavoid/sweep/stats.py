@@ -12,7 +12,11 @@ better for avg_delta_v_mps: its probability of improvement is P(X < Y) and its w
 highest.
 
 The bootstrap is stratified by task as rliable's (one task here, so it resamples the seeds
-with replacement), with a fixed seed: the same records give the same tables. It is done with
+with replacement), with a fixed seed: the same records give the same tables. Each row draws
+its resamples from a generator of its own, made from that seed and the row's sample sizes
+(resample_rng): a row's interval depends on its own scores only, not on which other
+settings, controllers or metrics the sweep has or in what order, and rows of equal size
+resample the same seed positions (the rows of a setting are paired, seed by seed). It is done with
 numpy here because rliable.library imports arch, and arch < 8 (what rliable 1.2.0 accepts)
 does not import under pandas 3; rliable.metrics, which has the estimators, does.
 Outputs (report_dir): summary.{md,csv,tex,json}, figures/sweep_iqm.{png,svg}.
@@ -71,6 +75,11 @@ def _trim_mean_rows(s: np.ndarray) -> np.ndarray:
     return trim_mean(s, 0.25, axis=1)
 
 
+def resample_rng(seed: int, *sizes: int) -> np.random.Generator:
+    """The bootstrap generator of one row: from the seed and the row's sample sizes alone."""
+    return np.random.default_rng([int(seed), *(int(n) for n in sizes)])
+
+
 def bootstrap_ci(
     x: np.ndarray, stat: str, reps: int, rng: np.random.Generator, level: float = 0.95
 ) -> tuple[float, float]:
@@ -113,7 +122,6 @@ def summarize(
     done = [r for r in records if r.get("status") == "done"]
     settings = list(dict.fromkeys(r["setting"] for r in done))
     rows = []
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
 
     def scores(setting: str, ctrl: str, metric: str) -> tuple[np.ndarray, np.ndarray]:
         rs = sorted((r for r in done if r["setting"] == setting), key=lambda r: r["seed"])
@@ -138,9 +146,14 @@ def summarize(
                     rows.append({**{c: None for c in COLUMNS}, **row})
                     continue
                 row["mean"] = float(x.mean())
-                row["mean_lo"], row["mean_hi"] = bootstrap_ci(x, "mean", reps, rng)
+                n = len(x)
+                row["mean_lo"], row["mean_hi"] = bootstrap_ci(
+                    x, "mean", reps, resample_rng(BOOTSTRAP_SEED, n)
+                )
                 row["iqm"] = iqm(x)
-                row["iqm_lo"], row["iqm_hi"] = bootstrap_ci(x, "iqm", reps, rng)
+                row["iqm_lo"], row["iqm_hi"] = bootstrap_ci(
+                    x, "iqm", reps, resample_rng(BOOTSTRAP_SEED, n)
+                )
                 w = int(np.argmax(x) if lower else np.argmin(x))
                 row["worst"], row["worst_seed"] = float(x[w]), int(seeds[w])
                 row["reference"] = None
@@ -158,7 +171,9 @@ def summarize(
                         sx, sy = (-x, -y) if lower else (x, y)
                         row["reference"] = ref_name
                         row["poi"] = probability_of_improvement(sx, sy)
-                        row["poi_lo"], row["poi_hi"] = poi_ci(sx, sy, reps, rng)
+                        row["poi_lo"], row["poi_hi"] = poi_ci(
+                            sx, sy, reps, resample_rng(BOOTSTRAP_SEED, len(x), len(y))
+                        )
                 rows.append(row)
     return rows
 
@@ -323,6 +338,44 @@ def figure(
     return save(fig, out_dir, "sweep_iqm", dpi)
 
 
+def kept_records(
+    records: list[dict], algorithms: tuple[str, ...], reference: str, metrics: tuple[str, ...]
+) -> list[dict]:
+    """The finished records cut to what summarize reads: trial id, setting, seed, and the
+    summarised controllers' metrics."""
+    ctrls = [*algorithms, reference]
+    out = []
+    for r in records:
+        if r.get("status") != "done":
+            continue
+        m = r.get("metrics") or {}
+        out.append(
+            {
+                "trial_id": r.get("trial_id"),
+                "setting": r["setting"],
+                "seed": r["seed"],
+                "status": "done",
+                "metrics": {c: {k: m[c][k] for k in metrics if k in m[c]} for c in ctrls if c in m},
+            }
+        )
+    return out
+
+
+def summary_records(spec) -> dict[str, dict]:
+    """The records kept in the sweep's summary.json (kept_records), by trial id, for the
+    spec's trials; {} if there is none or it is another sweep's."""
+    import json
+
+    f = Path(spec.report_dir) / "summary.json"
+    if not f.is_file():
+        return {}
+    d = json.loads(f.read_text())
+    if d.get("sweep") != spec.name:
+        return {}
+    ids = {t.trial_id for t in spec.trials}
+    return {r["trial_id"]: r for r in d.get("records") or [] if r.get("trial_id") in ids}
+
+
 def write_summary(spec, records: dict[str, dict]) -> dict[str, Any]:
     """Tables and figure under spec.report_dir from the records; returns what it wrote."""
     from satavoid.fileio import atomic_write_json, atomic_write_text, write_csv
@@ -347,6 +400,9 @@ def write_summary(spec, records: dict[str, dict]) -> dict[str, Any]:
                 "failed": [f["trial_id"] for f in failed],
                 "missing": missing,
                 "rows": rows,
+                # each finished trial's scores: the summary can be recomputed from this file
+                # alone once the trial folders are gone (satavoid sweep --summary-only)
+                "records": kept_records(recs, spec.algorithms, spec.reference, spec.metrics),
             },
         ),
     ]
