@@ -84,3 +84,51 @@ def test_a_study_of_other_params_is_not_overwritten(tmp_path):
     (tmp_path / "summary.json").write_text("not json")
     with pytest.raises(StudyOutError, match="params hash None"):
         check_out(tmp_path, "def")
+
+
+def _per(algos, seeds, k=0):
+    rng = np.random.default_rng(11 + k)
+    return {f"{a}-seed{s}": row(pc_final_mean=float(rng.uniform(1e-6, 2e-5)),
+                                 missed_rate=float(rng.uniform(0, 0.004)),
+                                 unnecessary_rate=float(rng.uniform(0, 0.01)),
+                                 dv_cmps_mean=float(rng.uniform(3e-4, 7e-4)))
+            for a in algos for s in seeds}
+
+
+def test_an_algorithms_intervals_do_not_depend_on_the_others():
+    pytest.importorskip("rliable")
+    seeds = [1, 2, 3, 4, 5]
+    per = {**_per(["ppo"], seeds, 1), **_per(["dqn"], seeds, 2)}
+    both = SD.summarize(per, RULE, ["ppo", "dqn"], seeds)["algorithms"]["dqn"]
+    alone = SD.summarize({k: v for k, v in per.items() if k.startswith("dqn")}, RULE, ["dqn"],
+                         seeds)["algorithms"]["dqn"]
+    assert both == alone
+    lo, hi = both["stats"]["pc_final_mean"]["mean_ci95"]
+    assert lo < both["stats"]["pc_final_mean"]["mean"] < hi
+
+
+def test_summary_only_recomputes_a_study_from_its_per_seed_rows(tmp_path, capsys):
+    pytest.importorskip("rliable")
+    import json
+
+    from satavoid.cli import main
+    from satavoid.operational.seeds import StudyOutError
+
+    seeds = [1, 2, 3]
+    summary = SD.summarize(_per(["dqn"], seeds), RULE, ["dqn"], seeds)
+    info = {"events": 100, "seed": 4004, "seeds": seeds, "algorithms": ["dqn"],
+            "params_hash": "abc"}
+    SD.write(tmp_path, info, summary)
+    good = {f: (tmp_path / f).read_bytes() for f in ("summary.json", "table.md")}
+    # a study written with other (stale) statistics is rewritten from its rows alone
+    stale = json.loads(good["summary.json"])
+    stale["algorithms"]["dqn"]["stats"]["pc_final_mean"]["mean_ci95"] = [0.0, 1.0]
+    stale["algorithms"]["dqn"]["checks"] = {}
+    (tmp_path / "summary.json").write_text(json.dumps(stale))
+    (tmp_path / "table.md").write_text("old\n")
+    assert main(["operational-seeds", "--summary-only", "--out", str(tmp_path)]) == 0
+    assert {f: (tmp_path / f).read_bytes() for f in good} == good
+    with pytest.raises(StudyOutError, match="no summary.json"):
+        SD.resummarize(tmp_path / "none")
+    assert main(["operational-seeds", "--summary-only", "--out", str(tmp_path / "none")]) == 2
+    capsys.readouterr()

@@ -397,6 +397,9 @@ def _operational_seeds_options(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--jobs", type=int, default=1, help="trainings run at once")
     ap.add_argument("--overwrite", action="store_true", help="replace a study of other "
                     "params in --out (by default that is an error)")
+    ap.add_argument("--summary-only", action="store_true", help="recompute the statistics, "
+                    "checks and table of the study in --out from the per-seed rows its "
+                    "summary.json holds (no training, no evaluation)")
 
 
 register(Subcommand("operational-seeds", "the learned operational controllers over several "

@@ -119,9 +119,10 @@ def _train_pool(jobs_list: list[tuple], jobs: int) -> list[dict]:
 
 
 def summarize(per: dict, rule: dict, algos, seeds) -> dict:
-    from satavoid.sweep.stats import bootstrap_ci, iqm
+    from satavoid.sweep.stats import bootstrap_ci, iqm, resample_rng
 
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
+    # a generator per row (the seed and the number of seeds): a row's interval does not
+    # depend on the other metrics or algorithms of the study
     out = {"rule_based": rule, "algorithms": {}}
     for a in algos:
         rows = {s: per[f"{a}-seed{s}"] for s in seeds}
@@ -129,8 +130,10 @@ def summarize(per: dict, rule: dict, algos, seeds) -> dict:
         for key, _, lower in METRICS:
             x = np.array([rows[s][key] for s in seeds], float)
             worst_i = int(np.argmax(x) if lower else np.argmin(x))
-            mlo, mhi = bootstrap_ci(x, "mean", BOOTSTRAP_REPS, rng)
-            ilo, ihi = bootstrap_ci(x, "iqm", BOOTSTRAP_REPS, rng)
+            mlo, mhi = bootstrap_ci(x, "mean", BOOTSTRAP_REPS,
+                                    resample_rng(BOOTSTRAP_SEED, len(x)))
+            ilo, ihi = bootstrap_ci(x, "iqm", BOOTSTRAP_REPS,
+                                    resample_rng(BOOTSTRAP_SEED, len(x)))
             stats[key] = {"mean": float(x.mean()), "mean_ci95": [mlo, mhi],
                           "iqm": iqm(x), "iqm_ci95": [ilo, ihi], "worst": float(x[worst_i]),
                           "worst_seed": int(seeds[worst_i]), "rule": rule.get(key)}
@@ -250,15 +253,44 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
             "train_nominal_miss_sigma_max": cfg.learned.train_nominal_miss_sigma_max,
             "last_chance_log10": {a: getattr(cfg.learned, a).last_chance_log10
                                   for a in algos}}
+    write(out, info, summary)
+    return summary
+
+
+def write(out: Path, info: dict, summary: dict) -> None:
     atomic_write_json(out / "summary.json", {"info": info, **summary})
     atomic_write_text(out / "table.md", markdown(summary, info))
     print(markdown(summary, info))
+
+
+def resummarize(out: Path) -> dict:
+    """Recompute a study's statistics, checks and table from the per-seed rows its
+    summary.json holds (no training, no evaluation); rewrites summary.json and table.md."""
+    f = Path(out) / "summary.json"
+    if not f.is_file():
+        raise StudyOutError(f"operational-seeds: no study in {out} (no summary.json)")
+    d = json.loads(f.read_text())
+    info = d["info"]
+    seeds = [int(s) for s in info["seeds"]]
+    algos = list(info.get("algorithms") or d["algorithms"])  # the study's order
+    per = {f"{a}-seed{s}": d["algorithms"][a]["seeds"][str(s)] for a in algos for s in seeds}
+    summary = summarize(per, d["rule_based"], algos, seeds)
+    write(Path(out), info, summary)
     return summary
 
 
 def cli_run(args: argparse.Namespace) -> int:
     from satavoid.config import resolve_params
 
+    if args.summary_only:
+        out = Path(args.out) if args.out else resolve_params(args.params).path(
+            "reports/operational-seeds")
+        try:
+            resummarize(out)
+        except StudyOutError as err:
+            print(err, file=sys.stderr)
+            return 2
+        return 0
     params = resolve_params(args.params)
     seeds = ([int(x) for x in args.seeds.split(",") if x] if args.seeds
              else list(params.operational.learned.seeds))
