@@ -5,6 +5,7 @@ edit to it would leave a stale model or report that `dvc repro` calls up to date
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import sys
@@ -47,8 +48,10 @@ print("MODULES " + json.dumps(files))
 """.replace("N_EVENTS", str(N))
 
 
+@functools.cache
 def _check_deps():
-    """.ci/check_deps.py (the CI's check of every stage on the smoke DAG): its rules."""
+    """.ci/check_deps.py (the CI's check of every stage on the smoke DAG): its rules, loaded
+    once."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("check_deps", ROOT / ".ci" / "check_deps.py")

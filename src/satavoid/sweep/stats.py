@@ -351,7 +351,7 @@ def kept_records(
         m = r.get("metrics") or {}
         out.append(
             {
-                "trial_id": r.get("trial_id"),
+                "trial_id": r["trial_id"],
                 "setting": r["setting"],
                 "seed": r["seed"],
                 "status": "done",
