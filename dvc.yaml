@@ -250,7 +250,7 @@ stages:
       - src/satavoid/operational/env.py
       - src/satavoid/operational/evaluate.py
       - src/satavoid/operational/scenario.py
-      - src/satavoid/operational/seeds.py
+      - src/satavoid/operational/criteria.py
       - src/satavoid/operational/selection.py
       - src/satavoid/operational/train.py
       - src/satavoid/astro

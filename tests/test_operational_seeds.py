@@ -4,6 +4,7 @@ hand-made metrics whose answers are known."""
 import numpy as np
 import pytest
 
+from satavoid.operational import criteria as C
 from satavoid.operational import seeds as SD
 
 RULE = {"pc_final_mean": 1e-5, "missed_rate": 0.0025, "unnecessary_rate": 0.0083,
@@ -16,7 +17,7 @@ def row(**kw):
 
 
 def test_lower_risk_at_no_more_delta_v_with_fewer_unnecessary_passes():
-    c = SD.beats_rule(row(pc_final_mean=5e-6, missed_rate=0.001, unnecessary_rate=0.005), RULE)
+    c = C.beats_rule(row(pc_final_mean=5e-6, missed_rate=0.001, unnecessary_rate=0.005), RULE)
     assert c["pass"] and c["lower_risk"] and c["no_more_dv"] and c["fewer_unnecessary"]
 
 
@@ -28,13 +29,13 @@ def test_lower_risk_at_no_more_delta_v_with_fewer_unnecessary_passes():
 ])
 def test_each_condition_can_fail_the_check(bad):
     good = {"pc_final_mean": 5e-6, "missed_rate": 0.001, "unnecessary_rate": 0.005}
-    assert not SD.beats_rule(row(**{**good, **bad}), RULE)["pass"]
+    assert not C.beats_rule(row(**{**good, **bad}), RULE)["pass"]
 
 
 def test_same_risk_at_half_the_delta_v_passes():
-    c = SD.beats_rule(row(dv_cmps_mean=2.5e-4, unnecessary_rate=0.005), RULE)
+    c = C.beats_rule(row(dv_cmps_mean=2.5e-4, unnecessary_rate=0.005), RULE)
     assert c["half_dv_same_risk"] and c["pass"] and not c["lower_risk"]
-    assert not SD.beats_rule(row(dv_cmps_mean=2.6e-4, unnecessary_rate=0.005), RULE)["pass"]
+    assert not C.beats_rule(row(dv_cmps_mean=2.6e-4, unnecessary_rate=0.005), RULE)["pass"]
 
 
 def test_flat_metrics_reads_the_evaluation_entry():
@@ -43,7 +44,7 @@ def test_flat_metrics_reads_the_evaluation_entry():
          "dv_cmps": {"mean": 1e-3}, "dv_ratio_to_oracle": {"ratio": 9.0},
          "collisions": {"count": 2}}
     rule = {**m, "dv_cmps": {"mean": 5e-4}}
-    f = SD.flat_metrics(m, rule)
+    f = C.flat_metrics(m, rule)
     assert f["dv_ratio_to_rule"] == pytest.approx(2.0) and f["collisions"] == 2
     assert f["pc_final_mean"] == 3e-5 and f["dv_ratio_to_oracle"] == 9.0
 

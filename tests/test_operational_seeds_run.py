@@ -10,6 +10,7 @@ import zipfile
 
 import yaml
 
+from satavoid.operational import criteria as C
 from satavoid.operational import seeds as SD
 from satavoid.operational.env import HISTORY_FEATURES
 from tests.conftest import make_params
@@ -38,15 +39,15 @@ def test_seed_study_end_to_end_and_resume(tmp_path, capsys):
     assert summary["info"]["training_env"] == params.operational.env.model_dump(mode="json")
     assert "history_features True, w_unnecessary 1.0, late_start_fraction 0.2" in (
         out / "table.md").read_text()
-    rule = SD.flat_metrics(metrics["rule_based"], metrics["rule_based"])
+    rule = C.flat_metrics(metrics["rule_based"], metrics["rule_based"])
     assert summary["rule_based"] == rule
     ppo = summary["algorithms"]["ppo"]
     rows = {}
     for s in seeds:
         m = metrics[f"ppo-seed{s}"]
-        rows[s] = SD.flat_metrics(m, metrics["rule_based"])
+        rows[s] = C.flat_metrics(m, metrics["rule_based"])
         assert ppo["seeds"][str(s)] == rows[s]
-        assert ppo["checks"][str(s)] == SD.beats_rule(rows[s], rule)
+        assert ppo["checks"][str(s)] == C.beats_rule(rows[s], rule)
         with zipfile.ZipFile(work / "models" / f"ppo-seed{s}" / "model.zip") as zf:
             spec = json.loads(zf.read("satavoid.json"))
         assert spec["params_hash"] == params.hash()

@@ -13,7 +13,7 @@ from satavoid.config import parse_params
 from satavoid.operational import evaluate as E
 from satavoid.operational import selection as SEL
 from satavoid.operational import train as OT
-from satavoid.operational.seeds import flat_metrics
+from satavoid.operational.criteria import flat_metrics
 from satavoid.sweep.trial import weights_sha256
 
 N = 40

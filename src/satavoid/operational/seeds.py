@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from satavoid.fileio import atomic_write_json, atomic_write_text
+from satavoid.operational.criteria import beats_rule, flat_metrics
 
 # (key, label, lower is better)
 METRICS = (
@@ -39,32 +40,6 @@ METRICS = (
 )
 BOOTSTRAP_REPS = 5000
 BOOTSTRAP_SEED = 20261220
-
-
-def flat_metrics(m: dict, rule: dict) -> dict:
-    """The study's numbers of one controller's `evaluate.metrics` entry."""
-    out = {"pc_final_mean": m["pc_final_mean"]["mean"],
-           "missed_rate": m["missed_events"]["rate"],
-           "unnecessary_rate": m["unnecessary_manoeuvres"]["rate"],
-           "manoeuvre_rate": m["manoeuvre_rate"]["rate"],
-           "dv_cmps_mean": m["dv_cmps"]["mean"],
-           "dv_ratio_to_oracle": (m.get("dv_ratio_to_oracle") or {}).get("ratio"),
-           "collisions": m["collisions"]["count"]}
-    out["dv_ratio_to_rule"] = out["dv_cmps_mean"] / max(rule["dv_cmps"]["mean"], 1e-300)
-    return out
-
-
-def beats_rule(x: dict, r: dict) -> dict:
-    """Issue 18's operational check of one model x against the rule r (flat metrics)."""
-    risk = (x["pc_final_mean"] < r["pc_final_mean"]) and (x["missed_rate"] <= r["missed_rate"])
-    same_risk = x["pc_final_mean"] <= r["pc_final_mean"] * 1.0001
-    fewer = x["unnecessary_rate"] < r["unnecessary_rate"]
-    no_more_dv = x["dv_cmps_mean"] <= r["dv_cmps_mean"]
-    half_dv = x["dv_cmps_mean"] <= 0.5 * r["dv_cmps_mean"]
-    ok = ((risk and no_more_dv) or (same_risk and half_dv)) and fewer
-    return {"lower_risk": bool(risk), "no_more_dv": bool(no_more_dv),
-            "half_dv_same_risk": bool(same_risk and half_dv),
-            "fewer_unnecessary": bool(fewer), "pass": bool(ok)}
 
 
 def _one_numba_thread() -> None:
@@ -119,7 +94,7 @@ def _train_pool(jobs_list: list[tuple], jobs: int) -> list[dict]:
 
 
 def summarize(per: dict, rule: dict, algos, seeds) -> dict:
-    from satavoid.sweep.stats import bootstrap_ci, iqm, resample_rng
+    from satavoid.sweep.stats import seed_stats
 
     # a generator per row (the seed and the number of seeds): a row's interval does not
     # depend on the other metrics or algorithms of the study
@@ -129,14 +104,11 @@ def summarize(per: dict, rule: dict, algos, seeds) -> dict:
         stats = {}
         for key, _, lower in METRICS:
             x = np.array([rows[s][key] for s in seeds], float)
-            worst_i = int(np.argmax(x) if lower else np.argmin(x))
-            mlo, mhi = bootstrap_ci(x, "mean", BOOTSTRAP_REPS,
-                                    resample_rng(BOOTSTRAP_SEED, len(x)))
-            ilo, ihi = bootstrap_ci(x, "iqm", BOOTSTRAP_REPS,
-                                    resample_rng(BOOTSTRAP_SEED, len(x)))
-            stats[key] = {"mean": float(x.mean()), "mean_ci95": [mlo, mhi],
-                          "iqm": iqm(x), "iqm_ci95": [ilo, ihi], "worst": float(x[worst_i]),
-                          "worst_seed": int(seeds[worst_i]), "rule": rule.get(key)}
+            st = seed_stats(x, seeds, lower, BOOTSTRAP_REPS, BOOTSTRAP_SEED)
+            stats[key] = {"mean": st["mean"], "mean_ci95": [st["mean_lo"], st["mean_hi"]],
+                          "iqm": st["iqm"], "iqm_ci95": [st["iqm_lo"], st["iqm_hi"]],
+                          "worst": st["worst"], "worst_seed": st["worst_seed"],
+                          "rule": rule.get(key)}
         checks = {str(s): beats_rule(rows[s], rule) for s in seeds}
         out["algorithms"][a] = {"seeds": {str(s): rows[s] for s in seeds}, "stats": stats,
                                 "checks": checks,

@@ -9,7 +9,7 @@ the training's (`operational.env.seed`), drawn as the evaluation's events are
 once. The model kept is the best checkpoint by `rank_key`:
 
 1. it passes issue 18's check against the rule on the validation events
-   (`seeds.beats_rule`: lower mean pc_final and no more missed events at no more delta-v, or
+   (`criteria.beats_rule`: lower mean pc_final and no more missed events at no more delta-v, or
    the same risk at half the delta-v, with fewer unnecessary manoeuvres);
 2. then the lower mean pc_final (the residual risk, the check's hardest part: a handful of
    unmanoeuvred high-Pc events decide it);
@@ -25,7 +25,7 @@ from __future__ import annotations
 from typing import Any
 
 from satavoid.operational import evaluate as E
-from satavoid.operational.seeds import beats_rule, flat_metrics
+from satavoid.operational.criteria import beats_rule, flat_metrics
 
 COLUMNS = ("timesteps", "pc_final_mean", "missed_rate", "unnecessary_rate", "manoeuvre_rate",
            "dv_cmps_mean", "dv_ratio_to_rule", "collisions", "pass", "selected")

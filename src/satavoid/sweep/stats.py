@@ -91,6 +91,27 @@ def bootstrap_ci(
     return float(np.quantile(v, a)), float(np.quantile(v, 1 - a))
 
 
+def seed_stats(x: np.ndarray, seeds, lower: bool, reps: int, seed: int) -> dict[str, float | int]:
+    """One row's per-seed scores x (seeds[i] scored x[i]): the mean and the IQM, each with its
+    95 % percentile bootstrap interval from the row's own generators (resample_rng: the seed
+    and the number of seeds), and the worst seed (the highest x if lower is better)."""
+    x = np.asarray(x, float)
+    n = len(x)
+    mean_lo, mean_hi = bootstrap_ci(x, "mean", reps, resample_rng(seed, n))
+    iqm_lo, iqm_hi = bootstrap_ci(x, "iqm", reps, resample_rng(seed, n))
+    w = int(np.argmax(x) if lower else np.argmin(x))
+    return {
+        "mean": float(x.mean()),
+        "mean_lo": mean_lo,
+        "mean_hi": mean_hi,
+        "iqm": iqm(x),
+        "iqm_lo": iqm_lo,
+        "iqm_hi": iqm_hi,
+        "worst": float(x[w]),
+        "worst_seed": int(seeds[w]),
+    }
+
+
 def poi_ci(
     x: np.ndarray, y: np.ndarray, reps: int, rng: np.random.Generator, level: float = 0.95
 ) -> tuple[float, float]:
@@ -145,17 +166,7 @@ def summarize(
                 if len(x) == 0:
                     rows.append({**{c: None for c in COLUMNS}, **row})
                     continue
-                row["mean"] = float(x.mean())
-                n = len(x)
-                row["mean_lo"], row["mean_hi"] = bootstrap_ci(
-                    x, "mean", reps, resample_rng(BOOTSTRAP_SEED, n)
-                )
-                row["iqm"] = iqm(x)
-                row["iqm_lo"], row["iqm_hi"] = bootstrap_ci(
-                    x, "iqm", reps, resample_rng(BOOTSTRAP_SEED, n)
-                )
-                w = int(np.argmax(x) if lower else np.argmin(x))
-                row["worst"], row["worst_seed"] = float(x[w]), int(seeds[w])
+                row.update(seed_stats(x, seeds, lower, reps, BOOTSTRAP_SEED))
                 row["reference"] = None
                 row["poi"] = row["poi_lo"] = row["poi_hi"] = None
                 if ctrl in algorithms:
