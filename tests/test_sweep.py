@@ -467,6 +467,25 @@ def test_iqm_and_probability_of_improvement_by_hand():
     assert stats.poi_ci(np.array([5.0, 6.0]), np.array([1.0, 2.0]), 500, rng) == (1.0, 1.0)
 
 
+def test_seed_stats_known_cases():
+    # two seeds: the resampled means are 1, 2, 3 with chances 1/4, 1/2, 1/4, so the 95 %
+    # percentile interval is [1, 3]; a 25 % trim of two values cuts none (IQM = mean)
+    st = stats.seed_stats(np.array([1.0, 3.0]), [7, 8], False, 4000, 1)
+    assert (st["mean"], st["mean_lo"], st["mean_hi"]) == (2.0, 1.0, 3.0)
+    assert (st["iqm"], st["iqm_lo"], st["iqm_hi"]) == (2.0, 1.0, 3.0)
+    assert (st["worst"], st["worst_seed"]) == (1.0, 7)
+    assert (stats.seed_stats(np.array([1.0, 3.0]), [7, 8], True, 10, 1)["worst_seed"]) == 8
+    flat = stats.seed_stats(np.full(5, 0.25), range(5), False, 100, 1)
+    assert flat["mean_lo"] == flat["mean_hi"] == flat["iqm_lo"] == flat["iqm_hi"] == 0.25
+    # many seeds: the mean's interval is the normal one, mean +- 1.96 sd / sqrt(n)
+    x = np.arange(100.0)
+    st = stats.seed_stats(x, range(100), False, 20000, 3)
+    half = 1.96 * x.std() / 10.0
+    assert st["mean_lo"] == pytest.approx(49.5 - half, abs=0.35)
+    assert st["mean_hi"] == pytest.approx(49.5 + half, abs=0.35)
+    assert st["iqm"] == pytest.approx(49.5) and st["iqm_lo"] < 49.5 < st["iqm_hi"]
+
+
 def test_summary_rows_against_hand_computation():
     def rec(setting, seed, ppo_sr, ppo_dv, rb_sr=0.5, rb_dv=10.0):
         return {
