@@ -68,6 +68,12 @@ def test_summary_mean_worst_seed_and_markdown():
     md = SD.markdown(out, {"events": 100, "seed": 4004, "seeds": [1, 2, 3],
                            "last_chance_log10": {"dqn": -4.3}})
     assert "a wait at the final CDM above pc_threshold is a burn to 1e-4.3" in md
+    assert "Trained with a cost" not in md
+    md = SD.markdown(out, {"events": 100, "seed": 4004, "seeds": [1, 2, 3],
+                           "last_chance_log10": {"dqn": -4.3}, "probe": "docs/probes/x.py",
+                           "last_chance_cost": {"dqn": 1.0}})
+    assert ("Trained with a cost of 1 reward units on every burn the last chance forced "
+            "(training env only; docs/probes/x.py).") in md
 
 
 def test_a_study_of_other_params_is_not_overwritten(tmp_path):

@@ -138,6 +138,11 @@ def markdown(summary: dict, info: dict) -> str:
         if lc is not None:
             lines += [f"Last chance (`operational.learned.{a}.last_chance_log10`): a wait at "
                       f"the final CDM above pc_threshold is a burn to 1e{lc:g}.", ""]
+        cost = info.get("last_chance_cost", {}).get(a)
+        if cost is not None:
+            lines += [f"Trained with a cost of {cost:g} reward units on every burn the last "
+                      f"chance forced (training env only; {info.get('probe', 'a probe')}).",
+                      ""]
         lines += ["| metric | rule | mean [95 % CI] | IQM [95 % CI] | worst "
                   "(seed) |", "| --- | --- | --- | --- | --- |"]
         for key, label, _ in METRICS:
@@ -178,7 +183,10 @@ def check_out(out: Path, params_hash: str) -> None:
 
 
 def run(params, params_path, seeds, algos, events=None, work=None, out=None, jobs=1,
-        progress=True, overwrite=False) -> dict:
+        progress=True, overwrite=False, info_extra=None) -> dict:
+    """Train (or keep) every (algorithm, seed), evaluate them, write the study to `out`.
+    info_extra: more of the study's info (a probe's own training recipe, docs/probes/); its
+    "last_chance_cost" ({algo: reward units}) is named in the table."""
     from satavoid.operational import evaluate as E
     from satavoid.operational.train import load_policy, policy_burns
 
@@ -224,7 +232,7 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
             "training_env": cfg.env.model_dump(mode="json"),
             "train_nominal_miss_sigma_max": cfg.learned.train_nominal_miss_sigma_max,
             "last_chance_log10": {a: getattr(cfg.learned, a).last_chance_log10
-                                  for a in algos}}
+                                  for a in algos}, **(info_extra or {})}
     write(out, info, summary)
     return summary
 
