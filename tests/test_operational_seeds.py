@@ -72,7 +72,7 @@ def test_summary_mean_worst_seed_and_markdown():
     md = SD.markdown(out, {"events": 100, "seed": 4004, "seeds": [1, 2, 3],
                            "last_chance_log10": {"dqn": -4.3}, "probe": "docs/probes/x.py",
                            "last_chance_cost": {"dqn": 1.0}})
-    assert ("Trained with a cost of 1 reward units on every burn the last chance forced "
+    assert ("Trained with a cost of 1 reward unit on every burn the last chance forced "
             "(training env only; docs/probes/x.py).") in md
 
 

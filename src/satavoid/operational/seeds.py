@@ -140,7 +140,8 @@ def markdown(summary: dict, info: dict) -> str:
                       f"the final CDM above pc_threshold is a burn to 1e{lc:g}.", ""]
         cost = info.get("last_chance_cost", {}).get(a)
         if cost is not None:
-            lines += [f"Trained with a cost of {cost:g} reward units on every burn the last "
+            unit = "unit" if cost == 1 else "units"
+            lines += [f"Trained with a cost of {cost:g} reward {unit} on every burn the last "
                       f"chance forced (training env only; {info.get('probe', 'a probe')}).",
                       ""]
         lines += ["| metric | rule | mean [95 % CI] | IQM [95 % CI] | worst "
