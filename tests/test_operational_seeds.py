@@ -91,6 +91,19 @@ def test_a_study_of_other_params_is_not_overwritten(tmp_path):
     (tmp_path / "summary.json").write_text("not json")
     with pytest.raises(StudyOutError, match="params hash None"):
         check_out(tmp_path, "def")
+    # the same params, another training recipe (a probe's, docs/probes/): not replaced
+    probe = {"probe": "docs/probes/x.py", "last_chance_cost": {"dqn": 1.0}}
+    (tmp_path / "summary.json").write_text(json.dumps({"info": {"params_hash": "abc",
+                                                                **probe}}))
+    check_out(tmp_path, "abc", probe)  # the same probe and cost: a re-run
+    with pytest.raises(StudyOutError, match="same params trained otherwise.*probe"):
+        check_out(tmp_path, "abc")  # the pipeline's recipe over a probe's study
+    with pytest.raises(StudyOutError, match=r"last_chance_cost: \{'dqn': 1.0\} there, "
+                                            r"\{'dqn': 2.0\} in this run"):
+        check_out(tmp_path, "abc", {**probe, "last_chance_cost": {"dqn": 2.0}})
+    (tmp_path / "summary.json").write_text(json.dumps({"info": {"params_hash": "abc"}}))
+    with pytest.raises(StudyOutError, match="same params trained otherwise"):
+        check_out(tmp_path, "abc", probe)  # a probe over the pipeline's study
 
 
 def _per(algos, seeds, k=0):

@@ -168,19 +168,30 @@ class StudyOutError(ValueError):
     """--out holds a study of other params."""
 
 
-def check_out(out: Path, params_hash: str) -> None:
+def check_out(out: Path, params_hash: str, info_extra: dict | None = None) -> None:
     """A study in `out` of other params is not overwritten: StudyOutError naming both hashes
-    (the committed studies in reports/ each record the params they ran on)."""
+    (the committed studies in reports/ each record the params they ran on). Nor is one of
+    the same params but another training recipe: a probe's (info_extra, with its "probe"
+    key; docs/probes/) differs from the pipeline's and from another probe's."""
     f = out / "summary.json"
     if not f.is_file():
         return
     try:
-        old = json.loads(f.read_text())["info"]["params_hash"]
+        info = json.loads(f.read_text())["info"]
+        old = info["params_hash"]
     except (ValueError, KeyError, TypeError):
-        old = None
+        info, old = {}, None
     if old != params_hash:
         raise StudyOutError(f"operational-seeds: {f} holds a study of other params (params hash "
                          f"{old}; this run {params_hash}): pass another --out, or --overwrite")
+    extra = info_extra or {}
+    keys = sorted(set(extra) | ({"probe"} & set(info)))
+    diff = [f"{k}: {info.get(k)!r} there, {extra.get(k)!r} in this run" for k in keys
+            if info.get(k) != extra.get(k)]
+    if diff:
+        raise StudyOutError(f"operational-seeds: {f} holds a study of the same params trained "
+                            f"otherwise ({'; '.join(diff)}): pass another --out, or "
+                            "--overwrite")
 
 
 def run(params, params_path, seeds, algos, events=None, work=None, out=None, jobs=1,
@@ -196,7 +207,7 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
     work = Path(work) if work else params.path(".cache/operational-seeds")
     out = Path(out) if out else params.path("reports/operational-seeds")
     if not overwrite:
-        check_out(out, params.hash())  # before hours of training
+        check_out(out, params.hash(), info_extra)  # before hours of training
     jobs_list = [(params_path, a, int(s), str(work / "models" / f"{a}-seed{s}"))
                  for a in algos for s in seeds]
     if jobs > 1:
