@@ -121,6 +121,40 @@ def test_deterministic_actions_do_not_depend_on_the_batch(trained):
         assert np.all(np.sign(batch[~inside]) == np.sign(raw[~inside]))
 
 
+def test_the_row_by_row_ops_are_sb3s_own_mode_bit_for_bit(trained):
+    """The deterministic path calls the MLP's ops per row instead of SB3's distribution
+    objects: the same bits as SB3's `_predict` of each row alone, on the pipeline's model
+    (it is taken there) and on one with ReLU; a module of another kind falls back."""
+    import torch
+    from stable_baselines3.common.policies import ActorCriticPolicy
+
+    _, d = trained
+    model = PPO.load(str(d / "models" / "ppo" / "model.zip"), device="cpu")
+    torch.manual_seed(3)
+    relu = DeadbandPolicy(model.observation_space, model.action_space, lambda _: 1e-3,
+                          net_arch=[16, 8], activation_fn=torch.nn.ReLU)
+    rng = np.random.default_rng(1)
+    for pol in (model.policy, relu):
+        assert pol._row_ops() is not None
+        obs = torch.as_tensor(rng.normal(0, 3, size=(64, pol.observation_space.shape[0]))
+                              .astype(np.float32))
+        with torch.no_grad():
+            got = pol._predict(obs, deterministic=True)
+            want = torch.cat([ActorCriticPolicy._predict(pol, obs[i:i + 1], True)
+                              for i in range(len(obs))])
+        assert got.dtype == want.dtype and torch.equal(got, want)
+    pol = model.policy
+    saved = pol.mlp_extractor.policy_net
+    try:
+        pol.mlp_extractor.policy_net = torch.nn.Sequential(torch.nn.Identity(), *saved)
+        assert pol._row_ops() is None  # SB3's own path: the same actions
+        with torch.no_grad():
+            assert torch.equal(pol._predict(obs[:5], True), torch.cat(
+                [ActorCriticPolicy._predict(pol, obs[i:i + 1], True) for i in range(5)]))
+    finally:
+        pol.mlp_extractor.policy_net = saved
+
+
 def test_a_model_without_the_head_in_it_is_refused(trained, tmp_path):
     """A zip of the previous spec version (deadband outside the model) must be retrained."""
     import json

@@ -19,7 +19,11 @@ to live outside the model, in the evaluator:
   size, so the mean action of one observation differs in the last bits (~1e-7) when it is
   computed inside a batch of 250 (the evaluator) rather than alone (a single env), and a
   trajectory then drifts away from the evaluated one. Deterministic `_predict` therefore
-  runs the network one observation at a time: the same kernels whatever the batch.
+  runs the network one observation at a time: the same kernels whatever the batch. For the
+  MLP with a Gaussian head it calls the layers' own ops (`F.linear`, the activation) on each
+  row instead of SB3's distribution objects: the same kernels on the same one-row tensors,
+  so the same bits (tested), at a fraction of the Python overhead (the training's
+  validation, the evaluator and the robustness suite step this path).
 
 Training is unchanged: SB3's rollouts call `forward` (stochastic samples; the raw sample is
 what the buffer's log-probability needs) and the training VecEnv applies the same head
@@ -31,9 +35,32 @@ this class).
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.torch_layers import FlattenExtractor
+from torch import nn
 
 from satavoid.env.action import PPO_HEAD_KWARGS, action_head_of
+
+# the activations whose module forward is this one op on its input
+_ACTIVATIONS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu}
+
+
+def _layer_ops(modules) -> list | None:
+    """The ops of an MLP's modules (Linear -> F.linear with its weight and bias, an
+    activation -> its op), or None when a module is of another kind."""
+    ops = []
+    for m in modules:
+        if type(m) is nn.Linear:
+            ops.append((F.linear, (m.weight, m.bias)))
+        elif type(m) in _ACTIVATIONS:
+            ops.append((_ACTIVATIONS[type(m)], ()))
+        else:
+            return None
+    return ops
 
 
 class DeadbandPolicy(ActorCriticPolicy):
@@ -60,11 +87,37 @@ class DeadbandPolicy(ActorCriticPolicy):
         data.update({k: getattr(self, k) for k in PPO_HEAD_KWARGS})
         return data
 
+    def _row_ops(self) -> list | None:
+        """The ops from a preprocessed, flat observation row to its mean action (the policy
+        MLP, then action_net), when the policy is SB3's plain MLP with a Gaussian head and
+        the observation a flat Box; else None (SB3's own path)."""
+        ok = (type(self.action_dist) is DiagGaussianDistribution
+              and isinstance(self.observation_space, spaces.Box)
+              and len(self.observation_space.shape) == 1
+              and type(self.pi_features_extractor) is FlattenExtractor)
+        ops = _layer_ops([*self.mlp_extractor.policy_net, self.action_net]) if ok else None
+        return ops
+
     def _predict(self, observation: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        if not deterministic or observation.shape[0] <= 1:
+        if not deterministic:
             return super()._predict(observation, deterministic)
-        return torch.cat([super(DeadbandPolicy, self)._predict(observation[i:i + 1], True)
-                          for i in range(observation.shape[0])])
+        ops = self._row_ops() if observation.ndim == 2 else None
+        if ops is None:
+            if observation.shape[0] <= 1:
+                return super()._predict(observation, deterministic)
+            return torch.cat([super(DeadbandPolicy, self)._predict(observation[i:i + 1], True)
+                              for i in range(observation.shape[0])])
+        # SB3's get_distribution(obs).mode(): preprocess_obs (a float cast for a Box), the
+        # flatten (a no-op on a flat row), the MLP, action_net; the Gaussian's mode is that
+        # mean, unchanged
+        x = preprocess_obs(observation, self.observation_space, self.normalize_images)
+        rows = []
+        for i in range(x.shape[0]):
+            h = x[i:i + 1]
+            for op, args in ops:
+                h = op(h, *args)
+            rows.append(h)
+        return torch.cat(rows)
 
     def predict(self, observation, state=None, episode_start=None, deterministic=False):
         actions, state = super().predict(observation, state, episode_start, deterministic)
