@@ -10,11 +10,13 @@ force, on a CPU whose libraries still round differently under the pins.
 
 from __future__ import annotations
 
+import ast
 import json
 import os
 import platform
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -162,3 +164,31 @@ def test_fingerprint_matches_the_reference_machine():
         f"this CPU computes other bits than the reference machine under the SIMD pins "
         f"({r['status']}): runs here will not reproduce the committed dvc.lock outputs; "
         f"fingerprint {got}")
+
+
+PROBES = sorted((Path(__file__).resolve().parents[1] / "docs" / "probes").glob("*.py"))
+
+
+@needs_avx2
+@pytest.mark.parametrize("probe", PROBES, ids=lambda p: p.name)
+def test_every_probe_loads_satavoid_before_numpy(probe):
+    """A probe run outside the CLI is pinned too: loading the probe's file in a fresh
+    interpreter leaves satavoid.simd's pins in force for numpy (not `late`). A probe that
+    imported numpy, torch or SB3 first kept numpy's own dispatch (AVX-512 here) while torch
+    was pinned. An optional package the probe needs (sb3-contrib) may be missing: the pins
+    are settled by then."""
+    code = ("import importlib.util, json\n"
+            f"spec = importlib.util.spec_from_file_location('probe', {str(probe)!r})\n"
+            "m = importlib.util.module_from_spec(spec)\n"
+            "try:\n    spec.loader.exec_module(m)\nexcept ModuleNotFoundError:\n    pass\n"
+            "import satavoid\n"
+            "from numpy.core._multiarray_umath import __cpu_features__ as f\n"
+            "print(json.dumps({'status': satavoid.simd.status(), 'avx512f': f['AVX512F']}))")
+    r = _run(code)
+    assert r["status"]["pinned"] and not r["status"]["reason"].startswith("late"), r["status"]
+    assert not r["avx512f"]
+    # and by its text, for a probe whose package is missing here (the load stopped early)
+    first = next(n for n in ast.parse(probe.read_text()).body
+                 if isinstance(n, ast.Import | ast.ImportFrom)
+                 and not (isinstance(n, ast.ImportFrom) and n.module == "__future__"))
+    assert isinstance(first, ast.Import) and first.names[0].name == "satavoid", probe.name

@@ -15,6 +15,9 @@ Q(wait) beside the exact value and how often the policy waits (a missed event).
 
 from __future__ import annotations
 
+# isort: off
+import satavoid  # noqa: F401  first: satavoid.simd's pins before numpy and torch load
+# isort: on
 import argparse
 import copy
 

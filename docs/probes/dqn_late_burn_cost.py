@@ -17,6 +17,10 @@ option: it patches the training env for its own process.
     .venv/bin/python docs/probes/dqn_late_burn_cost.py evaluate tmp/lcc/params.yaml 1.0 \\
         1,2 tmp/lcc/work reports/operational-seeds-dqn-late-cost
 
+At 1.2M steps (`--set operational.learned.dqn.total_timesteps=1200000 --set
+operational.learned.dqn.exploration_fraction=0.05` on apply-profile) all five seeds pass issue
+18's check: reports/operational-seeds-dqn-late-cost-1.2M, commands in docs/operational.md.
+
 `train` writes the run's folder as `operational.train.train` does, its train.json with
 "last_chance_cost": COST added; `evaluate` checks every seed's folder was trained so (a
 missing or other folder is an error: the seed study would silently train it without the
@@ -27,6 +31,9 @@ the cost and this probe in the study's info.
 
 from __future__ import annotations
 
+# isort: off
+import satavoid  # noqa: F401  first: satavoid.simd's pins before numpy and torch load
+# isort: on
 import json
 import sys
 from pathlib import Path

@@ -10,6 +10,9 @@ run's folder as train() does.
 
 from __future__ import annotations
 
+# isort: off
+import satavoid  # noqa: F401  first: satavoid.simd's pins before numpy and torch load
+# isort: on
 import sys
 
 import stable_baselines3.dqn.dqn as sb3_dqn

@@ -15,6 +15,9 @@ operational.learned.dqn.select_every_steps) and writes the run's folder as train
 
 from __future__ import annotations
 
+# isort: off
+import satavoid  # noqa: F401  first: satavoid.simd's pins before numpy and torch load
+# isort: on
 import argparse
 
 from sb3_contrib import QRDQN
