@@ -18,8 +18,9 @@ option: it patches the training env for its own process.
         1,2 tmp/lcc/work reports/operational-seeds-dqn-late-cost
 
 At 1.2M steps (`--set operational.learned.dqn.total_timesteps=1200000 --set
-operational.learned.dqn.exploration_fraction=0.05` on apply-profile) all five seeds pass issue
-18's check: reports/operational-seeds-dqn-late-cost-1.2M, commands in docs/operational.md.
+operational.learned.dqn.exploration_fraction=0.05` on apply-profile) five seeds passed issue
+18's check with numpy unpinned (reports/operational-seeds-dqn-late-cost-1.2M); pinned, seed 5
+fails by delta-v (reports/operational-seeds-dqn-late-cost-1.2M-pinned; docs/operational.md).
 
 `train` writes the run's folder as `operational.train.train` does, its train.json with
 "last_chance_cost": COST added; `evaluate` checks every seed's folder was trained so (a
