@@ -21,6 +21,8 @@ At 1.2M steps (`--set operational.learned.dqn.total_timesteps=1200000 --set
 operational.learned.dqn.exploration_fraction=0.05` on apply-profile) five seeds passed issue
 18's check with numpy unpinned (reports/operational-seeds-dqn-late-cost-1.2M); pinned, seed 5
 fails by delta-v (reports/operational-seeds-dqn-late-cost-1.2M-pinned; docs/operational.md).
+At 1.6M steps (`total_timesteps=1600000`, `exploration_fraction=0.0375`: the same 60k-step
+epsilon decay), pinned, all five seeds pass (reports/operational-seeds-dqn-late-cost-1.6M).
 
 `train` writes the run's folder as `operational.train.train` does, its train.json with
 "last_chance_cost": COST added; `evaluate` checks every seed's folder was trained so (a
