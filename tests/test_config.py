@@ -76,22 +76,26 @@ def test_partial_hash_covers_only_its_keys():
 
 
 def test_a_knob_added_off_is_out_of_the_hash_until_set():
-    """operational.learned.<algo>.last_chance_log10 came after runs were recorded: off
-    (None) it leaves the params hash as it was without it; set, it changes the hash, per
-    algorithm; every other None knob still counts."""
+    """operational.learned.<algo>.last_chance_log10 and .last_chance_cost came after runs
+    were recorded: off (None) they leave the params hash as it was without them; set, each
+    changes the hash, per algorithm; every other None knob still counts."""
     import hashlib
     import json
 
     p = Params()
     dump = p.model_dump(mode="json")
     for algo in ("ppo", "dqn"):
-        assert dump["operational"]["learned"][algo].pop("last_chance_log10") is None
+        for knob in ("last_chance_log10", "last_chance_cost"):
+            assert dump["operational"]["learned"][algo].pop(knob) is None
     assert p.hash() == hashlib.sha256(json.dumps(dump, sort_keys=True).encode()).hexdigest()[:16]
     hashes = {p.hash()}
     for algo in ("ppo", "dqn"):
         q = parse_params({"operational": {"learned": {algo: {"last_chance_log10": -4.3}}}})
         hashes.add(q.hash())
-    assert len(hashes) == 3
+        q = parse_params({"operational": {"learned": {algo: {"last_chance_log10": -4.3,
+                                                             "last_chance_cost": 1.0}}}})
+        hashes.add(q.hash())
+    assert len(hashes) == 5
     assert p.training.env_seed is None  # a None knob without the marker stays in the hash
     assert "env_seed" in json.loads(json.dumps(dump))["training"]
     assert parse_params({"training": {"env_seed": 7}}).hash() != p.hash()

@@ -825,6 +825,10 @@ class OperationalPPOConfig(_PPOHyper):
     # while the Pc (burns so far included) is above operational.pc_threshold becomes a burn
     # to 10^this target Pc, in training and in flight; None: off (the policy may wait)
     last_chance_log10: Float | None = _off_unhashed()
+    # training only (decision.DecisionVecEnv): every burn the last chance forces costs this
+    # many reward units more, so waiting for it is not free; flight and validation are
+    # unchanged. None: no cost. Needs last_chance_log10
+    last_chance_cost: NonNegFloat | None = _off_unhashed()
 
 
 class OperationalDQNConfig(_DQNHyper):
@@ -844,6 +848,10 @@ class OperationalDQNConfig(_DQNHyper):
     # while the Pc (burns so far included) is above operational.pc_threshold becomes a burn
     # to 10^this target Pc, in training and in flight; None: off (the policy may wait)
     last_chance_log10: Float | None = _off_unhashed()
+    # training only (decision.DecisionVecEnv): every burn the last chance forces costs this
+    # many reward units more, so waiting for it is not free; flight and validation are
+    # unchanged. None: no cost. Needs last_chance_log10
+    last_chance_cost: NonNegFloat | None = _off_unhashed()
 
 
 class OperationalLearnedConfig(_Model):
@@ -949,6 +957,10 @@ class OperationalConfig(_Model):
         _check_range("v_rel_min_mps", self.v_rel_min_mps, self.v_rel_max_mps)
         for algo in ("ppo", "dqn"):
             x = getattr(self.learned, algo).last_chance_log10
+            if x is None and getattr(self.learned, algo).last_chance_cost is not None:
+                raise _KeyedError(f"learned.{algo}.last_chance_cost", "last_chance_cost is "
+                                  "the cost of the burn the last chance forces: set "
+                                  f"learned.{algo}.last_chance_log10 too, or leave it null")
             if x is not None and not (-12.0 <= x and 10.0 ** x < self.pc_threshold):
                 raise _KeyedError(f"learned.{algo}.last_chance_log10", "last_chance_log10 "
                                   f"must be null or in [-12, log10 pc_threshold), got {x}: "

@@ -127,15 +127,32 @@ class DecisionVecEnv(OperationalVecEnv):
                 raise ValueError(f"DecisionVecEnv: the params give {', '.join(lc)} a last "
                                  "chance (operational.learned.<algo>.last_chance_log10); "
                                  "pass algo= to fly it with it")
-            self.last_chance_log10 = None
+            self.last_chance_log10 = self.last_chance_cost = None
         else:
             if head_kind(self.learned, algo) != kind:
                 raise ValueError(f"DecisionVecEnv: {algo}'s decision head is "
                                  f"{head_kind(self.learned, algo)!r}, not {kind!r}")
             self.last_chance_log10 = getattr(self.learned, algo).last_chance_log10
+            self.last_chance_cost = getattr(self.learned, algo).last_chance_cost
+        self._forced = np.zeros(self.core.n, bool)
 
     def _burn(self, actions) -> np.ndarray:
         fire, lt = decode(actions, self.kind, self.learned)
-        fire, lt = last_chance(self.core, fire, lt, self.last_chance_log10,
-                               self.params.operational.pc_threshold)
-        return least_burn_rtn(self.core, fire, lt)
+        forced, lt = last_chance(self.core, fire, lt, self.last_chance_log10,
+                                 self.params.operational.pc_threshold)
+        self._forced = forced & ~fire  # the rows the last chance made fire
+        return least_burn_rtn(self.core, forced, lt)
+
+    def step_wait(self):
+        """`OperationalVecEnv.step_wait`, and with `last_chance_cost` every burn the last
+        chance forced costs that much more: in the step's reward, the info's
+        "last_chance_cost" and, that step being the episode's last, its return."""
+        obs, rew, done, infos = super().step_wait()
+        if self.last_chance_cost is None:
+            return obs, rew, done, infos
+        extra = -float(self.last_chance_cost) * self._forced
+        for i, info in enumerate(infos):
+            info["last_chance_cost"] = float(extra[i])
+            if "episode" in info:
+                info["episode"]["r"] += float(extra[i])
+        return obs, (rew + extra).astype(np.float32), done, infos

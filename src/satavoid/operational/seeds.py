@@ -141,9 +141,9 @@ def markdown(summary: dict, info: dict) -> str:
         cost = info.get("last_chance_cost", {}).get(a)
         if cost is not None:
             unit = "unit" if cost == 1 else "units"
+            how = info.get("probe", f"`operational.learned.{a}.last_chance_cost`")
             lines += [f"Trained with a cost of {cost:g} reward {unit} on every burn the last "
-                      f"chance forced (training env only; {info.get('probe', 'a probe')}).",
-                      ""]
+                      f"chance forced (training env only; {how}).", ""]
         lines += ["| metric | rule | mean [95 % CI] | IQM [95 % CI] | worst "
                   "(seed) |", "| --- | --- | --- | --- | --- |"]
         for key, label, _ in METRICS:
@@ -244,7 +244,12 @@ def run(params, params_path, seeds, algos, events=None, work=None, out=None, job
             "training_env": cfg.env.model_dump(mode="json"),
             "train_nominal_miss_sigma_max": cfg.learned.train_nominal_miss_sigma_max,
             "last_chance_log10": {a: getattr(cfg.learned, a).last_chance_log10
-                                  for a in algos}, **(info_extra or {})}
+                                  for a in algos}}
+    cost = {a: getattr(cfg.learned, a).last_chance_cost for a in algos
+            if getattr(cfg.learned, a).last_chance_cost is not None}
+    if cost:  # the knob's (a study without it records none, as before the knob)
+        info["last_chance_cost"] = cost
+    info.update(info_extra or {})
     write(out, info, summary)
     return summary
 
